@@ -1,0 +1,1 @@
+//! CAN codec and transports.

@@ -1,0 +1,1 @@
+//! Driver inputs over time (sine, chirp, step), evaluated without allocation.

@@ -1,0 +1,1 @@
+//! Fixed-step integrators on nalgebra fixed-size vectors.
