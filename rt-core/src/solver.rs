@@ -54,4 +54,125 @@ mod tests {
         let ratio = err(20) / err(40);
         assert!((12.0..20.0).contains(&ratio), "convergence ratio {ratio}");
     }
+    #[test]
+    fn dopri5_meets_tolerance_on_a_stiffish_oscillator() {
+        // Damped oscillator, w = 1000 rad/s: x(t) known in closed form.
+        let (w, z) = (1000.0f64, 0.05f64);
+        let f = |x: &Vector2<f64>| Vector2::new(x[1], -w * w * x[0] - 2.0 * z * w * x[1]);
+        let mut h = 1e-5;
+        let t = 0.01;
+        let (x, steps) = dopri5(
+            &Vector2::new(1.0, 0.0),
+            t,
+            &mut h,
+            1e-10,
+            &Vector2::new(1e-12, 1e-9),
+            f,
+        );
+        let wd = w * (1.0 - z * z).sqrt();
+        let exact = (-z * w * t).exp() * ((wd * t).cos() + z * w / wd * (wd * t).sin());
+        assert!((x[0] - exact).abs() < 1e-7, "{} vs {exact}", x[0]);
+        assert!(steps > 10);
+    }
+}
+
+/// Adaptive Dormand-Prince 5(4) integration of `dx/dt = f(x)` over `duration`, starting with
+/// step `h` (updated in place so consecutive calls keep a good step). Mixed absolute/relative
+/// error control per component: `|err_i| <= atol_i + rtol |x_i|`. Returns the state and the
+/// number of accepted steps. Used offline for reference solutions only (it is not fixed-cost).
+pub fn dopri5<const N: usize, F>(
+    x: &SVector<f64, N>,
+    duration: f64,
+    h: &mut f64,
+    rtol: f64,
+    atol: &SVector<f64, N>,
+    mut f: F,
+) -> (SVector<f64, N>, usize)
+where
+    F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+{
+    const C: [[f64; 6]; 6] = [
+        [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
+        [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
+        [
+            19372.0 / 6561.0,
+            -25360.0 / 2187.0,
+            64448.0 / 6561.0,
+            -212.0 / 729.0,
+            0.0,
+            0.0,
+        ],
+        [
+            9017.0 / 3168.0,
+            -355.0 / 33.0,
+            46732.0 / 5247.0,
+            49.0 / 176.0,
+            -5103.0 / 18656.0,
+            0.0,
+        ],
+        [
+            35.0 / 384.0,
+            0.0,
+            500.0 / 1113.0,
+            125.0 / 192.0,
+            -2187.0 / 6784.0,
+            11.0 / 84.0,
+        ],
+    ];
+    // Difference between the 5th- and 4th-order weights (stage 7 is FSAL).
+    const E: [f64; 7] = [
+        71.0 / 57600.0,
+        0.0,
+        -71.0 / 16695.0,
+        71.0 / 1920.0,
+        -17253.0 / 339200.0,
+        22.0 / 525.0,
+        -1.0 / 40.0,
+    ];
+    let mut state = *x;
+    let mut t = 0.0;
+    let mut accepted = 0;
+    let mut k = [SVector::<f64, N>::zeros(); 7];
+    k[0] = f(&state);
+    while t < duration {
+        let step = (*h).min(duration - t);
+        let last = step >= duration - t;
+        for s in 0..6 {
+            let mut xs = state;
+            for (j, kj) in k.iter().enumerate().take(s + 1) {
+                if C[s][j] != 0.0 {
+                    xs += kj * (C[s][j] * step);
+                }
+            }
+            k[s + 1] = f(&xs);
+        }
+        // Stage 6's argument is the 5th-order solution.
+        let mut x_new = state;
+        for (j, kj) in k.iter().enumerate().take(6) {
+            x_new += kj * (C[5][j] * step);
+        }
+        let mut err = 0.0f64;
+        for i in 0..N {
+            let mut e = 0.0;
+            for (j, kj) in k.iter().enumerate() {
+                e += E[j] * kj[i];
+            }
+            let scale = atol[i] + rtol * state[i].abs().max(x_new[i].abs());
+            err = err.max((e * step / scale).abs());
+        }
+        if err <= 1.0 || step <= 1e-12 {
+            state = x_new;
+            t = if last { duration } else { t + step };
+            k[0] = k[6];
+            accepted += 1;
+            *h = step * (0.9 * err.max(1e-10).powf(-0.2)).clamp(0.2, 5.0);
+        } else {
+            *h = step * (0.9 * err.powf(-0.25)).clamp(0.1, 0.9);
+        }
+        if !err.is_finite() {
+            break;
+        }
+    }
+    (state, accepted)
 }

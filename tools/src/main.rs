@@ -1,1 +1,62 @@
-fn main() {}
+//! `steerplant`: the command line of the steering plant.
+//!
+//! One binary, one subcommand per job: the real-time plant (`run`), the offline study (`sim`,
+//! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
+//! (`drive`), soak tests and latency reports.
+
+mod plot;
+mod spectral;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rt_core::config::{self, PlantConfig};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "steerplant",
+    version,
+    about = "Hard-real-time EPAS steering plant for driving simulators"
+)]
+struct Cli {
+    /// Configuration file (TOML); the embedded default (configs/default.toml) when absent.
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Override one configuration value, e.g. `--set epas.rack.mass=32` (repeatable).
+    #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the effective configuration (after --config and --set) as TOML.
+    Config,
+}
+
+/// Loads the configuration the global options select.
+fn load_config(cli: &Cli) -> Result<PlantConfig> {
+    config::load::<PlantConfig>(cli.config.as_deref(), &cli.set).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = dispatch(&cli) {
+        eprintln!("steerplant: error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn dispatch(cli: &Cli) -> Result<()> {
+    match &cli.command {
+        Command::Config => {
+            let config = load_config(cli)?;
+            print!(
+                "{}",
+                toml::to_string(&config).context("serialising the configuration")?
+            );
+            Ok(())
+        }
+    }
+}

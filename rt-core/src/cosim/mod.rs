@@ -1,0 +1,474 @@
+//! Offline co-simulation of the EPAS and the chassis (paper sections 4-5).
+//!
+//! Two ways to run the coupled system:
+//! - **Mono** (Ref-1, Ref-2, truth): both models' continuous states in one vector, integrated by
+//!   one adaptive solver (Dormand-Prince 5(4), the stand-in for the paper's DASSL). The
+//!   controller and the driver input are sampled every communication step and held.
+//! - **Jacobi** (CS-1..CS-5): explicit parallel coupling. Each model advances independently
+//!   over a macro step of `dt2` with the other's coupling signal predicted from the past
+//!   (zero-order hold in the paper; [`Coupling`] offers better predictors). The EPAS takes
+//!   `dt2 / dt1` ticks of its own fixed-cost 1 ms step, the chassis one step of `dt2`.
+//!
+//! Every run is recorded on a 1 ms grid. Chassis values in a Jacobi run are those of the last
+//! completed macro step (the stepwise signals of the paper's Fig. 9).
+
+pub mod coupling;
+pub mod metrics;
+
+pub use coupling::{Coupling, CouplingPredictor};
+
+use crate::chassis::{Chassis, ChassisInput, ChassisOutput, CHASSIS_STATES};
+use crate::config::PlantConfig;
+use crate::epas::{
+    ControllerInput, EpasInput, EpasMechanics, EpasOutput, EpasPlant, PlantInput, EPAS_STATES,
+};
+use crate::scenario::{DriverSample, Scenario};
+use crate::solver;
+use nalgebra::SVector;
+
+/// The recording grid, s: the EPAS tick.
+pub const RECORD_DT: f64 = 1e-3;
+const RECORD_US: u32 = 1000;
+
+/// How a run couples the two models.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scheme {
+    /// One adaptive solver for both models; controller and inputs sampled every `comm_us`.
+    Mono { comm_us: u32, rtol: f64 },
+    /// Explicit parallel coupling: EPAS step `dt1_us`, chassis macro step `dt2_us`.
+    Jacobi {
+        dt1_us: u32,
+        dt2_us: u32,
+        coupling: Coupling,
+    },
+}
+
+/// A named case of the study (paper Table 2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Case {
+    pub name: &'static str,
+    pub scheme: Scheme,
+}
+
+impl Case {
+    /// EPAS (communication) step, ms.
+    pub fn dt1_ms(&self) -> f64 {
+        match self.scheme {
+            Scheme::Mono { comm_us, .. } => comm_us as f64 / 1000.0,
+            Scheme::Jacobi { dt1_us, .. } => dt1_us as f64 / 1000.0,
+        }
+    }
+
+    /// Chassis macro step, ms (`None` for mono runs).
+    pub fn dt2_ms(&self) -> Option<f64> {
+        match self.scheme {
+            Scheme::Mono { .. } => None,
+            Scheme::Jacobi { dt2_us, .. } => Some(dt2_us as f64 / 1000.0),
+        }
+    }
+
+    /// The same case with another coupling predictor (mono cases are returned unchanged).
+    pub fn with_coupling(mut self, c: Coupling) -> Self {
+        if let Scheme::Jacobi { coupling, .. } = &mut self.scheme {
+            *coupling = c;
+        }
+        self
+    }
+}
+
+/// Tolerance of the mono references (relative; absolute tolerances scale with each state).
+pub const REF_RTOL: f64 = 1e-6;
+/// Tolerance of the truth reference that error figures are computed against.
+pub const TRUTH_RTOL: f64 = 1e-9;
+
+/// The truth reference: mono, controller at 1 ms, tight tolerance.
+pub const TRUTH: Case = Case {
+    name: "truth",
+    scheme: Scheme::Mono {
+        comm_us: 1000,
+        rtol: TRUTH_RTOL,
+    },
+};
+
+const fn jacobi(name: &'static str, dt2_us: u32) -> Case {
+    Case {
+        name,
+        scheme: Scheme::Jacobi {
+            dt1_us: 1000,
+            dt2_us,
+            coupling: Coupling::ZeroOrderHold,
+        },
+    }
+}
+
+/// Paper Table 2.
+pub const TABLE2: [Case; 7] = [
+    Case {
+        name: "Ref-1",
+        scheme: Scheme::Mono {
+            comm_us: 1000,
+            rtol: REF_RTOL,
+        },
+    },
+    Case {
+        name: "Ref-2",
+        scheme: Scheme::Mono {
+            comm_us: 5000,
+            rtol: REF_RTOL,
+        },
+    },
+    jacobi("CS-1", 1000),
+    jacobi("CS-2", 5000),
+    jacobi("CS-3", 10000),
+    jacobi("CS-4", 15000),
+    jacobi("CS-5", 20000),
+];
+
+/// A case by name: `Ref-1`, `Ref-2`, `CS-1`..`CS-5` or `truth` (case-insensitive).
+pub fn case_by_name(name: &str) -> Option<Case> {
+    TABLE2
+        .iter()
+        .chain(std::iter::once(&TRUTH))
+        .find(|c| c.name.eq_ignore_ascii_case(name))
+        .copied()
+}
+
+/// One instant of a run, on the 1 ms grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Sample {
+    /// Time, s.
+    pub t: f64,
+    /// Driver's steering-wheel torque, Nm.
+    pub steering_torque: f64,
+    pub epas: EpasOutput,
+    /// Motor torque applied by the controller, Nm.
+    pub motor_torque: f64,
+    /// Tie-rod force the EPAS saw, N.
+    pub tie_rod_force_seen: f64,
+    /// Rack velocity the chassis saw, m/s.
+    pub rack_velocity_seen: f64,
+    pub chassis: ChassisOutput,
+}
+
+/// A recorded run.
+#[derive(Clone, Debug)]
+pub struct Trace {
+    pub case: Case,
+    pub samples: Vec<Sample>,
+    /// Accumulated power-bond energy residual: integral of (P_epas - P_chassis) dt, J, where
+    /// P_epas = F_rod seen by the EPAS x its rack velocity and P_chassis = F_rod produced by the
+    /// chassis x the rack velocity it saw. Zero for mono runs.
+    pub energy_residual: f64,
+    /// True when the run blew up (non-finite or absurd state) and was stopped there.
+    pub diverged: bool,
+}
+
+impl Trace {
+    /// One signal of the run as a vector.
+    pub fn signal(&self, pick: impl Fn(&Sample) -> f64) -> Vec<f64> {
+        self.samples.iter().map(pick).collect()
+    }
+}
+
+/// The state signals the paper's error analysis uses (Fig. 9/10).
+pub const STUDY_SIGNALS: [(&str, fn(&Sample) -> f64); 4] = [
+    ("swa", |s| s.epas.swa),
+    ("rack_speed", |s| s.epas.rack_velocity),
+    ("yaw_rate", |s| s.chassis.yaw_rate),
+    ("vy", |s| s.chassis.lateral_velocity),
+];
+
+/// Runs one case of a scenario from rest.
+pub fn run(config: &PlantConfig, scenario: &Scenario, case: &Case) -> Trace {
+    match case.scheme {
+        Scheme::Mono { comm_us, rtol } => run_mono(config, scenario, case, comm_us, rtol),
+        Scheme::Jacobi {
+            dt1_us,
+            dt2_us,
+            coupling,
+        } => run_jacobi(config, scenario, case, dt1_us, dt2_us, coupling),
+    }
+}
+
+fn steps_of(duration: f64, step_us: u32) -> usize {
+    (duration * 1e6 / step_us as f64).round() as usize
+}
+
+/// States this far beyond any physical value mean the run went unstable.
+fn is_diverged(e: &EpasOutput, c: &ChassisOutput) -> bool {
+    let finite = e.swa.is_finite()
+        && e.rack_velocity.is_finite()
+        && c.yaw_rate.is_finite()
+        && c.lateral_velocity.is_finite()
+        && c.tie_rod_force.is_finite();
+    !finite || e.swa.abs() > 100.0 || c.yaw_rate.abs() > 100.0
+}
+
+fn plant_input(d: &DriverSample, tie_rod_force: f64) -> PlantInput {
+    PlantInput {
+        steering_torque: d.steering_torque,
+        tie_rod_force,
+        vehicle_speed: d.vehicle_speed,
+        external_request: d.external_request,
+        external_enable: d.external_enable,
+    }
+}
+
+fn run_jacobi(
+    config: &PlantConfig,
+    scenario: &Scenario,
+    case: &Case,
+    dt1_us: u32,
+    dt2_us: u32,
+    coupling: Coupling,
+) -> Trace {
+    assert!(
+        dt1_us == RECORD_US && dt2_us % dt1_us == 0,
+        "Jacobi runs need dt1 = 1 ms and dt2 a multiple of it"
+    );
+    let dt1 = dt1_us as f64 * 1e-6;
+    let dt2 = dt2_us as f64 * 1e-6;
+    let ticks_per_macro = (dt2_us / dt1_us) as usize;
+    let macro_steps = steps_of(scenario.duration_s, dt2_us);
+
+    let mut plant = EpasPlant::new(&config.epas, &config.controller);
+    let mut chassis = Chassis::new(&config.chassis);
+    let mut samples = Vec::with_capacity(macro_steps * ticks_per_macro + 1);
+    let mut rack_velocity_predictor = CouplingPredictor::new(coupling, dt2);
+    let mut tie_rod_predictor = CouplingPredictor::new(coupling, dt2);
+    let mut energy_residual = 0.0;
+    let mut diverged = false;
+
+    let mut epas_out = plant.mechanics.output();
+    let mut chassis_out = chassis.output();
+    samples.push(Sample {
+        t: 0.0,
+        steering_torque: scenario.sample(0.0).steering_torque,
+        epas: epas_out,
+        chassis: chassis_out,
+        ..Sample::default()
+    });
+
+    'macro_steps: for k in 0..macro_steps {
+        let t_macro = k as f64 * dt2;
+        // Exchange at the macro-step boundary: both models see only values from T_k and before.
+        rack_velocity_predictor.push(epas_out.rack_velocity);
+        tie_rod_predictor.push(chassis_out.tie_rod_force);
+
+        // Chassis: one macro step, its input predicted over the step.
+        let speed = scenario.vehicle_speed();
+        let mut chassis_energy = 0.0;
+        let chassis_sub = rack_velocity_predictor.substeps();
+        let h = dt2 / chassis_sub as f64;
+        let mut next_chassis = chassis_out;
+        for s in 0..chassis_sub {
+            let rack_velocity = rack_velocity_predictor.predict((s as f64 + 0.5) * h);
+            next_chassis = chassis.step(
+                &ChassisInput {
+                    rack_velocity,
+                    vehicle_speed: speed,
+                },
+                h,
+            );
+            chassis_energy += next_chassis.tie_rod_force * rack_velocity * h;
+        }
+
+        // EPAS: dt2/dt1 ticks with the tie-rod force predicted at each tick.
+        let mut epas_energy = 0.0;
+        for j in 0..ticks_per_macro {
+            let t = t_macro + j as f64 * dt1;
+            let driver = scenario.sample(t);
+            let tie_rod_force = tie_rod_predictor.predict(j as f64 * dt1);
+            epas_out = plant.tick(&plant_input(&driver, tie_rod_force), dt1);
+            epas_energy += tie_rod_force * epas_out.rack_velocity * dt1;
+            samples.push(Sample {
+                t: t + dt1,
+                steering_torque: driver.steering_torque,
+                epas: epas_out,
+                motor_torque: plant.motor_torque(),
+                tie_rod_force_seen: tie_rod_force,
+                rack_velocity_seen: rack_velocity_predictor.predict((j as f64 + 0.5) * dt1),
+                // The chassis value of the last completed macro step.
+                chassis: if j + 1 == ticks_per_macro {
+                    next_chassis
+                } else {
+                    chassis_out
+                },
+            });
+            if is_diverged(&epas_out, &next_chassis) {
+                diverged = true;
+                break 'macro_steps;
+            }
+        }
+        chassis_out = next_chassis;
+        let residual = epas_energy - chassis_energy;
+        energy_residual += residual;
+        tie_rod_predictor.set_flow(epas_out.rack_velocity);
+        tie_rod_predictor.feed_energy_residual(residual);
+    }
+    Trace {
+        case: *case,
+        samples,
+        energy_residual,
+        diverged,
+    }
+}
+
+/// Both models' states in one vector: `[EPAS | chassis]`.
+pub const MONO_STATES: usize = EPAS_STATES + CHASSIS_STATES;
+type MonoVector = SVector<f64, MONO_STATES>;
+
+fn split(x: &MonoVector) -> (SVector<f64, EPAS_STATES>, SVector<f64, CHASSIS_STATES>) {
+    (
+        x.fixed_rows::<EPAS_STATES>(0).into_owned(),
+        x.fixed_rows::<CHASSIS_STATES>(EPAS_STATES).into_owned(),
+    )
+}
+
+fn join(e: &SVector<f64, EPAS_STATES>, c: &SVector<f64, CHASSIS_STATES>) -> MonoVector {
+    let mut x = MonoVector::zeros();
+    x.fixed_rows_mut::<EPAS_STATES>(0).copy_from(e);
+    x.fixed_rows_mut::<CHASSIS_STATES>(EPAS_STATES).copy_from(c);
+    x
+}
+
+/// The coupled continuous-time system with the held inputs of one communication step.
+fn mono_derivatives(
+    mechanics: &EpasMechanics,
+    chassis: &Chassis,
+    x: &MonoVector,
+    steering_torque: f64,
+    motor_torque: f64,
+    vehicle_speed: f64,
+) -> MonoVector {
+    let (xe, xc) = split(x);
+    let chassis_in_probe = ChassisInput {
+        rack_velocity: 0.0,
+        vehicle_speed,
+    };
+    let tie_rod_force = chassis.output_of(&xc, &chassis_in_probe).tie_rod_force;
+    let epas_in = EpasInput {
+        steering_torque,
+        tie_rod_force,
+        motor_torque,
+    };
+    let rack_velocity = mechanics.output_of(&xe, &epas_in).rack_velocity;
+    let chassis_in = ChassisInput {
+        rack_velocity,
+        vehicle_speed,
+    };
+    join(
+        &mechanics.derivatives(&xe, &epas_in),
+        &chassis.derivatives(&xc, &chassis_in),
+    )
+}
+
+fn run_mono(
+    config: &PlantConfig,
+    scenario: &Scenario,
+    case: &Case,
+    comm_us: u32,
+    rtol: f64,
+) -> Trace {
+    let mut plant = EpasPlant::new(&config.epas, &config.controller);
+    let mut chassis = Chassis::new(&config.chassis);
+    let comm = comm_us as f64 * 1e-6;
+    let records_per_comm = (comm_us / RECORD_US).max(1) as usize;
+    let record_dt = comm / records_per_comm as f64;
+    let comm_steps = steps_of(scenario.duration_s, comm_us);
+    let mut x = join(&plant.mechanics.state(), &chassis.state());
+    // Absolute tolerances: a fraction of each state's typical scale.
+    let atol = MonoVector::from_fn(|i, _| {
+        rtol * if i < EPAS_STATES {
+            plant.mechanics.state_scale(i)
+        } else {
+            chassis.state_scale(i - EPAS_STATES)
+        }
+    });
+    let mut h = 1e-5;
+    let mut samples = Vec::with_capacity(comm_steps * records_per_comm + 1);
+    let mut diverged = false;
+    let outputs = |x: &MonoVector, steering_torque: f64, motor_torque: f64, speed: f64| {
+        let (xe, xc) = split(x);
+        let c = chassis.output_of(
+            &xc,
+            &ChassisInput {
+                rack_velocity: 0.0,
+                vehicle_speed: speed,
+            },
+        );
+        let e = plant.mechanics.output_of(
+            &xe,
+            &EpasInput {
+                steering_torque,
+                tie_rod_force: c.tie_rod_force,
+                motor_torque,
+            },
+        );
+        (e, c)
+    };
+    let d0 = scenario.sample(0.0);
+    let (e0, c0) = outputs(&x, d0.steering_torque, 0.0, d0.vehicle_speed);
+    samples.push(Sample {
+        t: 0.0,
+        steering_torque: d0.steering_torque,
+        epas: e0,
+        chassis: c0,
+        ..Sample::default()
+    });
+    let mut motor_torque = 0.0;
+    'comm: for k in 0..comm_steps {
+        let t = k as f64 * comm;
+        let driver = scenario.sample(t);
+        // The controller samples the measured state at the communication instant.
+        let (e_now, c_now) = outputs(&x, driver.steering_torque, motor_torque, driver.vehicle_speed);
+        motor_torque = plant.controller.step(
+            &ControllerInput {
+                vehicle_speed: driver.vehicle_speed,
+                torsion_bar_angle: e_now.torsion_bar_angle,
+                motor_speed: e_now.motor_speed,
+                external_request: driver.external_request,
+                external_enable: driver.external_enable,
+            },
+            comm,
+        );
+        for r in 0..records_per_comm {
+            let mechanics = &plant.mechanics;
+            let f = |x: &MonoVector| {
+                mono_derivatives(
+                    mechanics,
+                    &chassis,
+                    x,
+                    driver.steering_torque,
+                    motor_torque,
+                    driver.vehicle_speed,
+                )
+            };
+            x = solver::dopri5(&x, record_dt, &mut h, rtol, &atol, f).0;
+            let (e, c) = outputs(&x, driver.steering_torque, motor_torque, driver.vehicle_speed);
+            samples.push(Sample {
+                t: t + (r + 1) as f64 * record_dt,
+                steering_torque: driver.steering_torque,
+                epas: e,
+                motor_torque,
+                tie_rod_force_seen: c.tie_rod_force,
+                rack_velocity_seen: e.rack_velocity,
+                chassis: c,
+            });
+            if is_diverged(&e, &c) {
+                diverged = true;
+                break 'comm;
+            }
+        }
+        let _ = c_now;
+    }
+    let (xe, xc) = split(&x);
+    plant.mechanics.set_state(&xe);
+    chassis.set_state(&xc);
+    Trace {
+        case: *case,
+        samples,
+        energy_residual: 0.0,
+        diverged,
+    }
+}
