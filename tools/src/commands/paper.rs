@@ -1,0 +1,320 @@
+//! `steerplant paper`: the paper's Table 2 study (Figs 8-11), reproduced and extended with
+//! better coupling options.
+
+use crate::commands::sim::write_trace;
+use crate::csv;
+use crate::plot::{Chart, Series};
+use crate::spectral::{h1_estimate, FrequencyResponse};
+use anyhow::{anyhow, Context, Result};
+use rt_core::config::PlantConfig;
+use rt_core::cosim::{self, metrics::nrmse, Case, Coupling, Sample, Trace, STUDY_SIGNALS, TABLE2, TRUTH};
+use rt_core::scenario::Scenario;
+use serde_json::{json, Value};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct PaperArgs {
+    /// Output directory: plots (SVG), CSV time series, summary.md, paper.json.
+    #[arg(long, default_value = "out/paper")]
+    pub out: PathBuf,
+    /// Also write the JSON summary here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Coupling option for the co-simulation cases, or `all` for every option.
+    #[arg(long, default_value = "zoh")]
+    pub coupling: String,
+}
+
+/// The transfer functions of the paper's Fig. 11: (name, input, output).
+const TRANSFER_FUNCTIONS: [(&str, &str, fn(&Sample) -> f64, fn(&Sample) -> f64); 4] = [
+    ("swt_to_swa", "SWA / SWT (rad/Nm)", |s| s.steering_torque, |s| s.epas.swa),
+    ("swt_to_rack_speed", "Vrack / SWT (m/s/Nm)", |s| s.steering_torque, |s| s.epas.rack_velocity),
+    ("rack_speed_to_vy", "Vy / Vrack (-)", |s| s.epas.rack_velocity, |s| s.chassis.lateral_velocity),
+    ("rack_speed_to_yaw_rate", "yaw rate / Vrack (rad/m)", |s| s.epas.rack_velocity, |s| s.chassis.yaw_rate),
+];
+
+/// One case's results.
+struct CaseResult {
+    case: Case,
+    coupling: Option<Coupling>,
+    cpu_time_s: f64,
+    duration_s: f64,
+    nrmse: Vec<(&'static str, f64)>,
+    sine: Trace,
+    responses: Vec<FrequencyResponse>,
+    unstable_on: Vec<&'static str>,
+    energy_residual: f64,
+}
+
+/// CPU time of a run: the fastest of several repetitions for short runs (the machine is
+/// shared; the minimum is the least disturbed figure), a single run for slow ones.
+fn timed_run(config: &PlantConfig, scenario: &Scenario, case: &Case) -> (Trace, f64) {
+    let started = Instant::now();
+    let trace = cosim::run(config, scenario, case);
+    let mut best = started.elapsed().as_secs_f64();
+    let mut total = best;
+    while total < 0.5 {
+        let started = Instant::now();
+        std::hint::black_box(cosim::run(config, scenario, case));
+        let t = started.elapsed().as_secs_f64();
+        best = best.min(t);
+        total += t;
+    }
+    (trace, best)
+}
+
+fn couplings(arg: &str) -> Result<Vec<Coupling>> {
+    if arg == "all" {
+        return Ok(Coupling::ALL.to_vec());
+    }
+    Coupling::from_name(arg).map(|c| vec![c]).ok_or_else(|| {
+        anyhow!(
+            "unknown coupling `{arg}` (known: all, {})",
+            Coupling::ALL.map(|c| c.name()).join(", ")
+        )
+    })
+}
+
+pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
+    let couplings = couplings(&args.coupling)?;
+    csv::ensure_dir(&args.out)?;
+    let sine = Scenario::resolve("sine")?;
+    let chirp = Scenario::resolve("chirp")?;
+    let step = Scenario::resolve("step")?;
+    let sample_rate = 1.0 / cosim::RECORD_DT;
+
+    eprintln!("paper: truth reference on `{}` ...", sine.name);
+    let truth = cosim::run(config, &sine, &TRUTH);
+    write_trace(&args.out.join("sine-truth.csv"), &truth)?;
+
+    let mut results: Vec<CaseResult> = Vec::new();
+    for (ci, coupling) in couplings.iter().enumerate() {
+        for base in TABLE2 {
+            let is_mono = base.dt2_ms().is_none();
+            if is_mono && ci > 0 {
+                continue; // mono references do not depend on the coupling option
+            }
+            let case = base.with_coupling(*coupling);
+            eprintln!("paper: {} ({}) ...", case.name, coupling.name());
+            let (trace, cpu) = timed_run(config, &sine, &case);
+            let nrmse = STUDY_SIGNALS
+                .iter()
+                .map(|(name, pick)| (*name, nrmse(&trace.signal(pick), &truth.signal(pick))))
+                .collect();
+            let chirp_trace = cosim::run(config, &chirp, &case);
+            let responses = TRANSFER_FUNCTIONS
+                .iter()
+                .map(|(_, _, input, output)| {
+                    h1_estimate(&chirp_trace.signal(input), &chirp_trace.signal(output), sample_rate, 32768)
+                })
+                .collect();
+            let mut unstable_on = Vec::new();
+            if trace.diverged {
+                unstable_on.push("sine");
+            }
+            if chirp_trace.diverged {
+                unstable_on.push("chirp");
+            }
+            if cosim::run(config, &step, &case).diverged {
+                unstable_on.push("step");
+            }
+            let suffix = if is_mono { String::new() } else { format!("-{}", coupling.name()) };
+            write_trace(&args.out.join(format!("sine-{}{}.csv", case.name, suffix)), &trace)?;
+            results.push(CaseResult {
+                case,
+                coupling: (!is_mono).then_some(*coupling),
+                cpu_time_s: cpu,
+                duration_s: sine.duration_s,
+                nrmse,
+                energy_residual: trace.energy_residual,
+                sine: trace,
+                responses,
+                unstable_on,
+            });
+        }
+    }
+
+    let yaw_hz = rt_core::chassis::yaw_eigenfrequency(&config.chassis, sine.vehicle_speed());
+    write_plots(&args.out, &truth, &results, &couplings)?;
+    let json = summary_json(&results, yaw_hz);
+    let json_text = serde_json::to_string_pretty(&json)?;
+    std::fs::write(args.out.join("paper.json"), &json_text).context("writing paper.json")?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, &json_text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let md = summary_markdown(&results, yaw_hz, &sine);
+    std::fs::write(args.out.join("summary.md"), &md).context("writing summary.md")?;
+    print!("{md}");
+    println!("\nwritten to {}", args.out.display());
+    Ok(())
+}
+
+fn label(r: &CaseResult) -> String {
+    match r.coupling {
+        Some(c) if c != Coupling::ZeroOrderHold => format!("{} {}", r.case.name, c.name()),
+        _ => r.case.name.to_string(),
+    }
+}
+
+/// Relative deviation of each case's transfer-function magnitude from Ref-1's at `f`.
+fn deviation_at(results: &[CaseResult], r: &CaseResult, tf: usize, f: f64) -> Option<f64> {
+    let reference = results.iter().find(|x| x.case.name == "Ref-1")?;
+    let a = r.responses[tf].magnitude_at(f)?;
+    let b = reference.responses[tf].magnitude_at(f)?;
+    Some(a / b - 1.0)
+}
+
+fn summary_json(results: &[CaseResult], yaw_hz: f64) -> Value {
+    let cases: Vec<Value> = results
+        .iter()
+        .map(|r| {
+            let mut nrmse = serde_json::Map::new();
+            for (name, v) in &r.nrmse {
+                nrmse.insert(name.to_string(), json!(v));
+            }
+            let mut deviation = serde_json::Map::new();
+            for (i, (name, ..)) in TRANSFER_FUNCTIONS.iter().enumerate() {
+                deviation.insert(name.to_string(), json!(deviation_at(results, r, i, yaw_hz)));
+            }
+            json!({
+                "name": r.case.name,
+                "coupling": r.coupling.map(|c| c.name()),
+                "dt1_ms": r.case.dt1_ms(),
+                "dt2_ms": r.case.dt2_ms(),
+                "cpu_time_s": r.cpu_time_s,
+                "realtime_factor": r.duration_s / r.cpu_time_s,
+                "nrmse": nrmse,
+                "energy_residual_j": r.energy_residual,
+                "tf_deviation_at_yaw_eigenfrequency": deviation,
+                "unstable_on": r.unstable_on,
+            })
+        })
+        .collect();
+    json!({
+        "reference": "truth: mono DOPRI5 rtol 1e-9, controller and inputs sampled at 1 ms",
+        "tf_reference": "Ref-1",
+        "scenario": "sine",
+        "cases": cases,
+        "yaw_eigenfrequency_hz": yaw_hz,
+    })
+}
+
+fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# steerplant: the paper's Table 2 study\n");
+    let _ = writeln!(
+        md,
+        "Scenario `{}`: {}. NRMSE (paper eq. 9) against the truth reference (mono DOPRI5, rtol 1e-9, \
+         controller at 1 ms). Transfer-function deviations from the chirp, relative to Ref-1, at the \
+         chassis yaw eigenfrequency {yaw_hz:.2} Hz. CPU time: fastest of repeated runs on one core.\n",
+        sine.name, sine.description
+    );
+    let _ = writeln!(
+        md,
+        "| case | coupling | dt1 ms | dt2 ms | CPU ms | RT factor | NRMSE SWA | rack speed | yaw rate | vy | dev SWA/SWT @fyaw | energy residual J | unstable on |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in results {
+        let n = |name: &str| r.nrmse.iter().find(|(k, _)| *k == name).map_or(f64::NAN, |(_, v)| *v);
+        let dev = deviation_at(results, r, 0, yaw_hz).map_or("-".into(), |d| format!("{:+.2} %", d * 100.0));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {:.2} | {:.0} | {:.3} % | {:.3} % | {:.3} % | {:.3} % | {} | {:.3} | {} |",
+            r.case.name,
+            r.coupling.map_or("-", |c| c.name()),
+            r.case.dt1_ms(),
+            r.case.dt2_ms().map_or("-".into(), |v| v.to_string()),
+            r.cpu_time_s * 1e3,
+            r.duration_s / r.cpu_time_s,
+            n("swa") * 100.0,
+            n("rack_speed") * 100.0,
+            n("yaw_rate") * 100.0,
+            n("vy") * 100.0,
+            dev,
+            r.energy_residual,
+            if r.unstable_on.is_empty() { "-".into() } else { r.unstable_on.join(", ") }
+        );
+    }
+    md.push_str(&shape_verdict(results));
+    md
+}
+
+/// Checks the expected shape of the paper's findings and says so in words.
+fn shape_verdict(results: &[CaseResult]) -> String {
+    let mut md = String::from("\n## Shape of the result against the paper\n\n");
+    let zoh: Vec<&CaseResult> = results
+        .iter()
+        .filter(|r| r.coupling.is_none_or(|c| c == Coupling::ZeroOrderHold))
+        .collect();
+    let mean_err = |r: &CaseResult| r.nrmse.iter().map(|(_, v)| v).sum::<f64>() / r.nrmse.len() as f64;
+    let cs: Vec<&&CaseResult> = zoh.iter().filter(|r| r.case.dt2_ms().is_some()).collect();
+    let grows = cs.windows(2).all(|w| mean_err(w[1]) >= mean_err(w[0]));
+    let _ = writeln!(
+        md,
+        "- Error grows with dt2 (zero-order hold, mean NRMSE of the four states): **{}** ({}).",
+        if grows { "yes" } else { "no" },
+        cs.iter().map(|r| format!("{} {:.3} %", r.case.name, mean_err(r) * 100.0)).collect::<Vec<_>>().join(", ")
+    );
+    if let Some(ref2) = zoh.iter().find(|r| r.case.name == "Ref-2") {
+        let worst = zoh.iter().all(|r| mean_err(r) <= mean_err(ref2));
+        let _ = writeln!(md, "- Ref-2 is the worst case: **{}** (mean NRMSE {:.3} %).", if worst { "yes" } else { "no" }, mean_err(ref2) * 100.0);
+    }
+    md
+}
+
+fn write_plots(out: &Path, truth: &Trace, results: &[CaseResult], couplings: &[Coupling]) -> Result<()> {
+    let save = |name: &str, chart: Chart| -> Result<()> {
+        std::fs::write(out.join(name), chart.to_svg()).with_context(|| format!("writing {name}"))
+    };
+    // Fig. 9: time series of the four states, per coupling option.
+    for coupling in couplings {
+        let of_coupling: Vec<&CaseResult> = results
+            .iter()
+            .filter(|r| r.coupling.is_none_or(|c| c == *coupling))
+            .collect();
+        for (name, pick) in STUDY_SIGNALS {
+            let mut chart = Chart::new(&format!("{name} ({} coupling)", coupling.name()), "time (s)", name);
+            chart = chart.with(Series::new("truth", truth.samples.iter().map(|s| (s.t, pick(s))).collect()));
+            for r in &of_coupling {
+                chart = chart.with(Series::new(label(r), r.sine.samples.iter().map(|s| (s.t, pick(s))).collect()));
+            }
+            save(&format!("fig9-{name}-{}.svg", coupling.name()), chart)?;
+        }
+        // Fig. 10: NRMSE per case and state.
+        let ticks: Vec<(f64, String)> = of_coupling.iter().enumerate().map(|(i, r)| (i as f64, r.case.name.to_string())).collect();
+        let mut chart = Chart::new(&format!("relative global error, eq. 9 ({} coupling)", coupling.name()), "case", "NRMSE").log_y();
+        chart.x_ticks = Some(ticks);
+        for (k, (name, _)) in STUDY_SIGNALS.iter().enumerate() {
+            chart = chart.with(Series::new(*name, of_coupling.iter().enumerate().map(|(i, r)| (i as f64, r.nrmse[k].1)).collect()));
+        }
+        save(&format!("fig10-nrmse-{}.svg", coupling.name()), chart)?;
+        // Fig. 11: transfer-function magnitudes, all cases overlaid.
+        for (t, (name, axis, ..)) in TRANSFER_FUNCTIONS.iter().enumerate() {
+            let mut chart = Chart::new(&format!("{name} ({} coupling)", coupling.name()), "frequency (Hz)", axis).log_x().log_y();
+            for r in &of_coupling {
+                let fr = &r.responses[t];
+                let pts = fr.frequency_hz.iter().zip(&fr.magnitude).filter(|(f, _)| (0.1..=5.0).contains(*f)).map(|(f, m)| (*f, *m)).collect();
+                chart = chart.with(Series::new(label(r), pts));
+            }
+            save(&format!("fig11-{name}-{}.svg", coupling.name()), chart)?;
+        }
+    }
+    // Coupling options side by side: NRMSE against dt2, one chart per state.
+    if couplings.len() > 1 {
+        for (k, (name, _)) in STUDY_SIGNALS.iter().enumerate() {
+            let mut chart = Chart::new(&format!("NRMSE of {name} by coupling"), "dt2 (ms)", "NRMSE").log_y();
+            for coupling in couplings {
+                let pts = results
+                    .iter()
+                    .filter(|r| r.coupling == Some(*coupling))
+                    .filter_map(|r| r.case.dt2_ms().map(|d| (d, r.nrmse[k].1)))
+                    .collect();
+                chart = chart.with(Series::new(coupling.name(), pts));
+            }
+            save(&format!("coupling-nrmse-{name}.svg", ), chart)?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,116 @@
+//! `steerplant sim`: one co-simulation case of one scenario, as a CSV time series.
+
+use crate::csv;
+use anyhow::{anyhow, Result};
+use rt_core::config::PlantConfig;
+use rt_core::cosim::{self, Coupling, Sample, Trace};
+use rt_core::scenario::Scenario;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Case of the paper's Table 2: Ref-1, Ref-2, CS-1..CS-5, or truth.
+    #[arg(long, default_value = "CS-3")]
+    pub case: String,
+    /// Embedded scenario name (sine, chirp, step) or a scenario TOML file.
+    #[arg(long, default_value = "sine")]
+    pub scenario: String,
+    /// Coupling predictor for co-simulation cases.
+    #[arg(long, default_value = "zoh")]
+    pub coupling: String,
+    /// Output directory for the CSV time series.
+    #[arg(long, default_value = "out/sim")]
+    pub out: PathBuf,
+}
+
+/// The columns of a run's CSV: every coupling and chassis state.
+pub const COLUMNS: [&str; 17] = [
+    "t_s",
+    "steering_torque_nm",
+    "swa_rad",
+    "swa_rate_rad_s",
+    "torsion_bar_torque_nm",
+    "rack_position_m",
+    "rack_velocity_m_s",
+    "rack_force_n",
+    "motor_speed_rad_s",
+    "motor_torque_nm",
+    "tie_rod_force_seen_n",
+    "rack_velocity_seen_m_s",
+    "tie_rod_force_n",
+    "yaw_rate_rad_s",
+    "lateral_velocity_m_s",
+    "lateral_acceleration_m_s2",
+    "road_wheel_angle_mean_rad",
+];
+
+fn row(s: &Sample) -> Vec<f64> {
+    vec![
+        s.t,
+        s.steering_torque,
+        s.epas.swa,
+        s.epas.swa_rate,
+        s.epas.torsion_bar_torque,
+        s.epas.rack_position,
+        s.epas.rack_velocity,
+        s.epas.rack_force,
+        s.epas.motor_speed,
+        s.motor_torque,
+        s.tie_rod_force_seen,
+        s.rack_velocity_seen,
+        s.chassis.tie_rod_force,
+        s.chassis.yaw_rate,
+        s.chassis.lateral_velocity,
+        s.chassis.lateral_acceleration,
+        0.5 * (s.chassis.road_wheel_angle_left + s.chassis.road_wheel_angle_right),
+    ]
+}
+
+/// Writes a trace as CSV.
+pub fn write_trace(path: &Path, trace: &Trace) -> Result<()> {
+    csv::write(path, &COLUMNS, trace.samples.iter().map(row))
+}
+
+/// Resolves a case name and a coupling name into a case.
+pub fn resolve_case(case: &str, coupling: &str) -> Result<cosim::Case> {
+    let c = cosim::case_by_name(case).ok_or_else(|| {
+        anyhow!("unknown case `{case}` (known: Ref-1, Ref-2, CS-1..CS-5, truth)")
+    })?;
+    let coupling = Coupling::from_name(coupling).ok_or_else(|| {
+        anyhow!(
+            "unknown coupling `{coupling}` (known: {})",
+            Coupling::ALL.map(|c| c.name()).join(", ")
+        )
+    })?;
+    Ok(c.with_coupling(coupling))
+}
+
+pub fn run(config: &PlantConfig, args: &SimArgs) -> Result<()> {
+    let scenario = Scenario::resolve(&args.scenario)?;
+    let case = resolve_case(&args.case, &args.coupling)?;
+    csv::ensure_dir(&args.out)?;
+    let started = Instant::now();
+    let trace = cosim::run(config, &scenario, &case);
+    let cpu = started.elapsed().as_secs_f64();
+    let path = args.out.join(format!("{}-{}.csv", scenario.name, case.name));
+    write_trace(&path, &trace)?;
+    let peak = |f: fn(&Sample) -> f64| trace.samples.iter().map(f).fold(0.0f64, |a, v| a.max(v.abs()));
+    println!(
+        "sim {} on `{}` ({} s at {} km/h): {:.1} ms CPU, real-time factor {:.0}x{}; peak |SWA| {:.1} deg, |ay| {:.2} m/s^2, |yaw rate| {:.1} deg/s, |F_rod| {:.0} N; energy residual {:.3} J -> {}",
+        case.name,
+        scenario.name,
+        scenario.duration_s,
+        scenario.vehicle_speed_kmh,
+        cpu * 1e3,
+        scenario.duration_s / cpu,
+        if trace.diverged { " (DIVERGED)" } else { "" },
+        peak(|s| s.epas.swa).to_degrees(),
+        peak(|s| s.chassis.lateral_acceleration),
+        peak(|s| s.chassis.yaw_rate).to_degrees(),
+        peak(|s| s.chassis.tie_rod_force),
+        trace.energy_residual,
+        path.display()
+    );
+    Ok(())
+}
