@@ -214,6 +214,105 @@ fn plant_input(d: &DriverSample, tie_rod_force: f64) -> PlantInput {
     }
 }
 
+/// The chassis side of a Jacobi coupling: one macro step at a time, its rack-velocity input
+/// predicted from the values received at macro-step boundaries. Used offline and by the
+/// real-time chassis loop, so both compute bit-identical steps.
+#[derive(Clone, Debug)]
+pub struct ChassisStepper {
+    pub chassis: Chassis,
+    rack_velocity: CouplingPredictor,
+    macro_step: f64,
+}
+
+impl ChassisStepper {
+    pub fn new(config: &PlantConfig, coupling: Coupling, macro_step: f64) -> Self {
+        Self {
+            chassis: Chassis::new(&config.chassis),
+            rack_velocity: CouplingPredictor::new(coupling, macro_step),
+            macro_step,
+        }
+    }
+
+    /// Advances one macro step from the rack velocity received at its start. Returns the
+    /// chassis output at the step's end and the power-bond energy the chassis took in over the
+    /// step (tie-rod force x the rack velocity it used, J).
+    pub fn macro_step(&mut self, rack_velocity: f64, vehicle_speed: f64) -> (ChassisOutput, f64) {
+        self.rack_velocity.push(rack_velocity);
+        let pieces = self.rack_velocity.substeps();
+        let h = self.macro_step / pieces as f64;
+        let mut energy = 0.0;
+        let mut out = self.chassis.output();
+        for s in 0..pieces {
+            let v = self.rack_velocity.predict((s as f64 + 0.5) * h);
+            out = self.chassis.step(
+                &ChassisInput {
+                    rack_velocity: v,
+                    vehicle_speed,
+                },
+                h,
+            );
+            energy += out.tie_rod_force * v * h;
+        }
+        (out, energy)
+    }
+
+    /// The rack velocity the chassis is using at `tau` into the current macro step.
+    pub fn rack_velocity_seen(&self, tau: f64) -> f64 {
+        self.rack_velocity.predict(tau)
+    }
+}
+
+/// The EPAS side of a Jacobi coupling: fixed 1 ms ticks with the tie-rod force predicted from
+/// the values received at macro-step boundaries. Shared by offline runs and the RT EPAS loop.
+#[derive(Clone, Debug)]
+pub struct EpasStepper {
+    pub plant: EpasPlant,
+    tie_rod_force: CouplingPredictor,
+    dt: f64,
+    /// Power-bond energy the EPAS gave off in the current macro step, J.
+    macro_energy: f64,
+    last_output: EpasOutput,
+}
+
+impl EpasStepper {
+    pub fn new(config: &PlantConfig, coupling: Coupling, dt: f64, macro_step: f64) -> Self {
+        let plant = EpasPlant::new(&config.epas, &config.controller);
+        let last_output = plant.mechanics.output();
+        Self {
+            plant,
+            tie_rod_force: CouplingPredictor::new(coupling, macro_step),
+            dt,
+            macro_energy: 0.0,
+            last_output,
+        }
+    }
+
+    /// At a macro-step boundary: receives the chassis' tie-rod force and its power-bond energy
+    /// over the step just finished; returns the step's energy residual (EPAS - chassis), J.
+    pub fn on_boundary(&mut self, tie_rod_force: f64, chassis_energy: f64) -> f64 {
+        let residual = self.macro_energy - chassis_energy;
+        self.tie_rod_force.set_flow(self.last_output.rack_velocity);
+        self.tie_rod_force.feed_energy_residual(residual);
+        self.tie_rod_force.push(tie_rod_force);
+        self.macro_energy = 0.0;
+        residual
+    }
+
+    /// One tick, `tick_in_macro` ticks after the last boundary. Returns the output and the
+    /// tie-rod force the tick used.
+    pub fn tick(&mut self, tick_in_macro: usize, driver: &DriverSample) -> (EpasOutput, f64) {
+        let tie_rod_force = self.tie_rod_force.predict(tick_in_macro as f64 * self.dt);
+        let out = self.plant.tick(&plant_input(driver, tie_rod_force), self.dt);
+        self.macro_energy += tie_rod_force * out.rack_velocity * self.dt;
+        self.last_output = out;
+        (out, tie_rod_force)
+    }
+
+    pub fn output(&self) -> EpasOutput {
+        self.last_output
+    }
+}
+
 fn run_jacobi(
     config: &PlantConfig,
     scenario: &Scenario,
@@ -231,63 +330,42 @@ fn run_jacobi(
     let ticks_per_macro = (dt2_us / dt1_us) as usize;
     let macro_steps = steps_of(scenario.duration_s, dt2_us);
 
-    let mut plant = EpasPlant::new(&config.epas, &config.controller);
-    let mut chassis = Chassis::new(&config.chassis);
+    let mut epas = EpasStepper::new(config, coupling, dt1, dt2);
+    let mut chassis = ChassisStepper::new(config, coupling, dt2);
     let mut samples = Vec::with_capacity(macro_steps * ticks_per_macro + 1);
-    let mut rack_velocity_predictor = CouplingPredictor::new(coupling, dt2);
-    let mut tie_rod_predictor = CouplingPredictor::new(coupling, dt2);
     let mut energy_residual = 0.0;
     let mut diverged = false;
 
-    let mut epas_out = plant.mechanics.output();
-    let mut chassis_out = chassis.output();
+    let mut chassis_out = chassis.chassis.output();
+    let mut chassis_energy = 0.0;
     samples.push(Sample {
         t: 0.0,
         steering_torque: scenario.sample(0.0).steering_torque,
-        epas: epas_out,
+        epas: epas.output(),
         chassis: chassis_out,
         ..Sample::default()
     });
 
     'macro_steps: for k in 0..macro_steps {
-        let t_macro = k as f64 * dt2;
-        // Exchange at the macro-step boundary: both models see only values from T_k and before.
-        rack_velocity_predictor.push(epas_out.rack_velocity);
-        tie_rod_predictor.push(chassis_out.tie_rod_force);
+        // Exchange at the macro-step boundary: both see only values from T_k and before.
+        energy_residual += epas.on_boundary(chassis_out.tie_rod_force, chassis_energy);
+        let rack_velocity = epas.output().rack_velocity;
+        let (next_chassis, energy) = chassis.macro_step(rack_velocity, scenario.vehicle_speed());
+        chassis_energy = energy;
 
-        // Chassis: one macro step, its input predicted over the step.
-        let speed = scenario.vehicle_speed();
-        let mut chassis_energy = 0.0;
-        let chassis_sub = rack_velocity_predictor.substeps();
-        let h = dt2 / chassis_sub as f64;
-        let mut next_chassis = chassis_out;
-        for s in 0..chassis_sub {
-            let rack_velocity = rack_velocity_predictor.predict((s as f64 + 0.5) * h);
-            next_chassis = chassis.step(
-                &ChassisInput {
-                    rack_velocity,
-                    vehicle_speed: speed,
-                },
-                h,
-            );
-            chassis_energy += next_chassis.tie_rod_force * rack_velocity * h;
-        }
-
-        // EPAS: dt2/dt1 ticks with the tie-rod force predicted at each tick.
-        let mut epas_energy = 0.0;
         for j in 0..ticks_per_macro {
-            let t = t_macro + j as f64 * dt1;
+            // Time from the global tick index, exactly as the real-time EPAS loop computes it,
+            // so that both runs sample the scenario at bit-identical instants.
+            let t = (k * ticks_per_macro + j) as f64 * dt1;
             let driver = scenario.sample(t);
-            let tie_rod_force = tie_rod_predictor.predict(j as f64 * dt1);
-            epas_out = plant.tick(&plant_input(&driver, tie_rod_force), dt1);
-            epas_energy += tie_rod_force * epas_out.rack_velocity * dt1;
+            let (epas_out, tie_rod_force) = epas.tick(j, &driver);
             samples.push(Sample {
                 t: t + dt1,
                 steering_torque: driver.steering_torque,
                 epas: epas_out,
-                motor_torque: plant.motor_torque(),
+                motor_torque: epas.plant.motor_torque(),
                 tie_rod_force_seen: tie_rod_force,
-                rack_velocity_seen: rack_velocity_predictor.predict((j as f64 + 0.5) * dt1),
+                rack_velocity_seen: chassis.rack_velocity_seen((j as f64 + 0.5) * dt1),
                 // The chassis value of the last completed macro step.
                 chassis: if j + 1 == ticks_per_macro {
                     next_chassis
@@ -301,10 +379,6 @@ fn run_jacobi(
             }
         }
         chassis_out = next_chassis;
-        let residual = epas_energy - chassis_energy;
-        energy_residual += residual;
-        tie_rod_predictor.set_flow(epas_out.rack_velocity);
-        tie_rod_predictor.feed_energy_residual(residual);
     }
     Trace {
         case: *case,
