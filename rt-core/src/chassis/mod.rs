@@ -22,8 +22,8 @@
 //!   constant is bounded by `sigma / v_min`.
 //! - Tyre: [`tyre::Tyre`] (Magic Formula with load-dependent peak and cornering stiffness).
 //! - Loads: static axle loads plus the steady-state lateral transfer `m a_y h / t` split by the
-//!   roll-stiffness share; the algebraic loop `a_y <-> F_z` is closed by a fixed number of
-//!   passes ([`vehicle::LOAD_TRANSFER_PASSES`]).
+//!   roll-stiffness share; the algebraic loop `a_y <-> F_z` is closed at fixed cost by two
+//!   tyre evaluations and a secant extrapolation ([`vehicle::LoadTransferLoop`]).
 //! - Yaw: moments of the wheels' lateral forces (incl. the steered wheels' longitudinal
 //!   components). The tyres' self-aligning torques act on the steering only, not on the yaw
 //!   balance (as in the single-track model the oracles come from).

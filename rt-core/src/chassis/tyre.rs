@@ -41,7 +41,7 @@ impl Tyre {
             c: p.shape_factor,
             e: p.curvature_factor,
             k_peak_load,
-            k_norm: 1.0 / (2.0 * (1.0 / k_peak_load).atan()).sin(),
+            k_norm: 1.0 / sin_2atan(1.0 / k_peak_load),
             trail0: p.pneumatic_trail,
             trail_decay: p.pneumatic_trail_decay,
         }
@@ -58,7 +58,7 @@ impl Tyre {
     #[inline]
     pub fn cornering_stiffness(&self, fz: f64) -> f64 {
         let fz = fz.max(0.0);
-        self.k0 * self.k_norm * (2.0 * (fz / (self.k_peak_load * self.fz0)).atan()).sin()
+        self.k0 * self.k_norm * sin_2atan(fz / (self.k_peak_load * self.fz0))
     }
 
     /// Peak lateral force at load `fz`, N.
@@ -88,9 +88,22 @@ impl Tyre {
     }
 }
 
+/// `sin(2 atan(z)) = 2 z / (1 + z^2)`, without the transcendental functions.
+#[inline]
+fn sin_2atan(z: f64) -> f64 {
+    2.0 * z / (1.0 + z * z)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sin_2atan_identity() {
+        for z in [0.0, 0.1, 0.5, 1.0, 1.7, 10.0] {
+            assert!((sin_2atan(z) - (2.0 * f64::atan(z)).sin()).abs() < 1e-15);
+        }
+    }
 
     fn params() -> TyreParams {
         TyreParams {

@@ -6,11 +6,23 @@ use super::tyre::Tyre;
 use super::{idx, ChassisInput, ChassisOutput, ChassisVector};
 use crate::solver::rk4_substeps;
 
-/// Fixed number of fixed-point passes of the steady-state load transfer (lateral acceleration
-/// -> wheel loads -> tyre forces -> lateral acceleration). The loop contracts by roughly
-/// `h / t * (dK/dFz) alpha / m`, far below 0.1, so two passes leave an error well under 1 %
-/// of the transfer itself; a fixed count keeps the cost fixed.
-pub const LOAD_TRANSFER_PASSES: usize = 2;
+/// How the algebraic loop of the steady-state load transfer (lateral acceleration -> wheel
+/// loads -> tyre forces -> lateral acceleration) is closed.
+///
+/// `Secant` (the model): two tyre evaluations, at the static loads (giving `a0`) and at the
+/// loads of `a0` (giving `a1`). A load transfer `dFz ~ a` changes each wheel's force to first
+/// order (opposite on left and right) and the axle's to second order, so along the ray
+/// `a = l a0` each axle's force pair is modelled as `F0 + odd l + even l^2` (odd/even: half
+/// the difference/sum of the two wheels' changes). Then `a(l) = a0 + (a1 - a0) l^2` and the fixed
+/// point `l a0 = a(l)` is `l = 2 / (1 + sqrt(1 - 4 s))`, `s = (a1 - a0) / a0` (stable for
+/// small `s`, clamped to `s <= 0.2`). Fixed cost, smooth, within 1e-4 of the converged loop
+/// at 3.5 m/s^2 (tested against `Passes(12)`).
+/// `Passes(n)`: plain fixed-point iteration (reference for the tests).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoadTransferLoop {
+    Secant,
+    Passes(usize),
+}
 
 /// Most RK4 sub-steps one `step` takes (bounds the cost for absurd `dt`).
 pub const MAX_SUBSTEPS: usize = 64;
@@ -29,6 +41,9 @@ pub struct Chassis {
     tyres: [Tyre; 4],
     /// Wheel positions relative to the CG (x forward, y left), m.
     pos: [(f64, f64); 4],
+    /// Scrub radius x sin(kingpin inclination), m, and x sin(caster), m.
+    jack_kpi: f64,
+    jack_caster: f64,
     x: ChassisVector,
     last_input: ChassisInput,
 }
@@ -61,6 +76,8 @@ impl Chassis {
                 (-lr, 0.5 * p.track_rear),
                 (-lr, -0.5 * p.track_rear),
             ],
+            jack_kpi: p.steering.scrub_radius * p.steering.kingpin_inclination.sin(),
+            jack_caster: p.steering.scrub_radius * p.steering.caster_angle.sin(),
             x: ChassisVector::zeros(),
             last_input: ChassisInput::default(),
         }
@@ -153,6 +170,11 @@ impl Chassis {
 
     #[inline]
     fn eval(&self, x: &ChassisVector, input: &ChassisInput) -> Eval {
+        self.eval_with(x, input, LoadTransferLoop::Secant)
+    }
+
+    #[inline]
+    fn eval_with(&self, x: &ChassisVector, input: &ChassisInput, lt: LoadTransferLoop) -> Eval {
         let p = &self.p;
         let tp = &p.tyre;
         let sp = &p.steering;
@@ -161,7 +183,6 @@ impl Chassis {
         let r = x[idx::YAW_RATE];
         let rack = x[idx::RACK_POSITION];
         let wa = self.kin.at(rack);
-        let delta = [wa.left, wa.right, 0.0, 0.0];
         let (sin_d, cos_d) = {
             let (sl, cl) = wa.left.sin_cos();
             let (sr, cr) = wa.right.sin_cos();
@@ -185,7 +206,7 @@ impl Chassis {
             dx[idx::SLIP_FL + w] = rate * (alpha_kin - a);
         }
 
-        // Tyre forces with the steady-state lateral load transfer (fixed-point passes).
+        // Tyre forces with the steady-state lateral load transfer (see `LoadTransferLoop`).
         let body =
             |fy: &[f64; 4]| -> f64 { (0..4).map(|w| fy[w] * cos_d[w]).sum::<f64>() / p.mass };
         let forces = |fz: &[f64; 4]| -> [f64; 4] {
@@ -195,12 +216,38 @@ impl Chassis {
             }
             fy
         };
-        let mut fz = self.wheel_loads(0.0);
-        let mut fy = forces(&fz);
-        for _ in 0..LOAD_TRANSFER_PASSES {
-            fz = self.wheel_loads(body(&fy));
-            fy = forces(&fz);
-        }
+        let fz0 = self.wheel_loads(0.0);
+        let fy0 = forces(&fz0);
+        let a0 = body(&fy0);
+        let (fz, fy) = match lt {
+            LoadTransferLoop::Secant => {
+                let fy1 = forces(&self.wheel_loads(a0));
+                let a1 = body(&fy1);
+                let s = if a0.abs() > 1e-12 {
+                    ((a1 - a0) / a0).clamp(-1.0, 0.2)
+                } else {
+                    0.0
+                };
+                let l = 2.0 / (1.0 + (1.0 - 4.0 * s).sqrt());
+                let mut fy = [0.0; 4];
+                for (left, right) in [(FL, FR), (RL, RR)] {
+                    let dl = fy1[left] - fy0[left];
+                    let dr = fy1[right] - fy0[right];
+                    let (odd, even) = (0.5 * (dl - dr), 0.5 * (dl + dr));
+                    fy[left] = fy0[left] + odd * l + even * l * l;
+                    fy[right] = fy0[right] - odd * l + even * l * l;
+                }
+                (self.wheel_loads(a0 * l), fy)
+            }
+            LoadTransferLoop::Passes(n) => {
+                let (mut fz, mut fy) = (fz0, fy0);
+                for _ in 0..n {
+                    fz = self.wheel_loads(body(&fy));
+                    fy = forces(&fz);
+                }
+                (fz, fy)
+            }
+        };
         let ay = body(&fy);
 
         // Rigid-body lateral and yaw equations (speed prescribed, so the longitudinal
@@ -217,12 +264,10 @@ impl Chassis {
         dx[idx::RACK_POSITION] = input.rack_velocity;
 
         // Kingpin moments (positive steers left) and the tie-rod force along the rack.
-        let (s_kpi, s_cas) = (sp.kingpin_inclination.sin(), sp.caster_angle.sin());
         let kingpin = |w: usize, side: f64| -> f64 {
             let trail = sp.mechanical_trail + self.tyres[w].pneumatic_trail(alpha[w]);
             let lateral = -fy[w] * trail;
-            let jacking = -fz[w] * sp.scrub_radius * s_kpi * delta[w].sin()
-                + side * fz[w] * sp.scrub_radius * s_cas * delta[w].cos();
+            let jacking = fz[w] * (side * self.jack_caster * cos_d[w] - self.jack_kpi * sin_d[w]);
             lateral + jacking
         };
         let m_left = kingpin(FL, 1.0);
@@ -240,6 +285,42 @@ impl Chassis {
                 road_wheel_angle_right: wa.right,
                 rack_position: rack,
             },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{load, PlantConfig};
+
+    #[test]
+    fn secant_load_transfer_matches_the_converged_loop() {
+        let p = load::<PlantConfig>(None, &[]).unwrap().chassis;
+        let mut c = Chassis::new(&p);
+        let mut x = ChassisVector::zeros();
+        x[idx::RACK_POSITION] = 0.0054; // about 3.5 m/s^2 at 80 km/h
+        c.set_state(&x);
+        let input = ChassisInput {
+            rack_velocity: 0.0,
+            vehicle_speed: 80.0 / 3.6,
+        };
+        for _ in 0..800 {
+            c.step(&input, 0.01);
+        }
+        let x = c.state();
+        let fine = c.eval_with(&x, &input, LoadTransferLoop::Passes(12)).out;
+        assert!(fine.lateral_acceleration > 3.0);
+        for (lt, tol) in [
+            (LoadTransferLoop::Secant, 1e-4),
+            (LoadTransferLoop::Passes(1), 1e-2),
+            (LoadTransferLoop::Passes(0), 0.1),
+        ] {
+            let coarse = c.eval_with(&x, &input, lt).out;
+            let e_ay = (coarse.lateral_acceleration / fine.lateral_acceleration - 1.0).abs();
+            let e_f = (coarse.tie_rod_force / fine.tie_rod_force - 1.0).abs();
+            println!("{lt:?}: ay error {e_ay:.2e}, tie-rod force error {e_f:.2e}");
+            assert!(e_ay < tol && e_f < tol, "{lt:?}: {e_ay:e} {e_f:e}");
         }
     }
 }

@@ -1,0 +1,34 @@
+//! One 10 ms chassis step (4 RK4 sub-steps at the default max_substep), mid-manoeuvre at
+//! 80 km/h so that the tyres, load transfer and trails are all active.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use rt_core::chassis::{Chassis, ChassisInput};
+use rt_core::config::{load, PlantConfig};
+use std::hint::black_box;
+
+fn chassis_step(c: &mut Criterion) {
+    let p = load::<PlantConfig>(None, &[]).unwrap().chassis;
+    let mut chassis = Chassis::new(&p);
+    let mut input = ChassisInput {
+        rack_velocity: 0.02,
+        vehicle_speed: 80.0 / 3.6,
+    };
+    for _ in 0..50 {
+        chassis.step(&input, 0.01);
+    }
+    let start = chassis.state();
+    let mut k = 0u32;
+    c.bench_function("chassis_step_10ms", |b| {
+        b.iter(|| {
+            k = k.wrapping_add(1);
+            if k.is_multiple_of(512) {
+                chassis.set_state(&start); // stay in the same operating region
+            }
+            input.rack_velocity = if k % 256 < 128 { 0.02 } else { -0.02 };
+            black_box(chassis.step(black_box(&input), black_box(0.01)))
+        })
+    });
+}
+
+criterion_group!(benches, chassis_step);
+criterion_main!(benches);
