@@ -269,3 +269,54 @@ fn config_errors_name_the_key() {
     let err = load::<PlantConfig>(None, &["chassis.mass=0".into()]).unwrap_err();
     assert!(matches!(err, ConfigError::Invalid { ref key, .. } if key == "chassis.mass"));
 }
+
+/// NRMSE (normalised by the reference's range) of yaw rate and tie-rod force of a 5 s sine
+/// steer at 80 km/h (~3.5 m/s^2 peak), 10 ms zero-order-hold steps, for a given max_substep,
+/// against 0.25 ms sub-steps.
+fn substep_error(max_substep: f64) -> (f64, f64) {
+    let run = |h: f64| {
+        let p = load::<PlantConfig>(None, &[format!("chassis.max_substep={h}")])
+            .unwrap()
+            .chassis;
+        let mut c = Chassis::new(&p);
+        (0..500)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let w = 2.0 * std::f64::consts::PI * 0.5;
+                let input = ChassisInput {
+                    rack_velocity: 0.0054 * w * (w * t).cos(),
+                    vehicle_speed: 80.0 / 3.6,
+                };
+                let o = c.step(&input, 0.01);
+                (o.yaw_rate, o.tie_rod_force)
+            })
+            .collect::<Vec<_>>()
+    };
+    let reference = run(0.00025);
+    let test = run(max_substep);
+    let nrmse = |f: fn(&(f64, f64)) -> f64| {
+        let (lo, hi) = reference
+            .iter()
+            .map(f)
+            .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v), h.max(v)));
+        let mse = reference
+            .iter()
+            .zip(&test)
+            .map(|(a, b)| (f(a) - f(b)).powi(2))
+            .sum::<f64>()
+            / reference.len() as f64;
+        mse.sqrt() / (hi - lo)
+    };
+    (nrmse(|s| s.0), nrmse(|s| s.1))
+}
+
+#[test]
+fn default_substep_is_accurate_for_the_sine_manoeuvre() {
+    let default = params().max_substep;
+    for h in [0.01, 0.005, 0.0025, default] {
+        let (r, f) = substep_error(h);
+        println!("max_substep {h}: NRMSE yaw rate {r:.2e}, tie-rod force {f:.2e}");
+    }
+    let (r, f) = substep_error(default);
+    assert!(r < 1e-4 && f < 1e-4, "{r:e} {f:e}");
+}
