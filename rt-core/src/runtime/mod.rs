@@ -1,12 +1,249 @@
-//! Real-time runtime: periodic SCHED_FIFO loops, plant bus, latency histograms.
+//! Real-time runtime: periodic SCHED_FIFO loops, latency histograms, platform facts.
+//!
+//! Generic over the work done per tick (closures); no dependency on the models.
+//! - [`thread`]: pinned SCHED_FIFO threads with locked memory and a prefaulted stack.
+//! - [`timer`]: absolute-schedule periodic timer that skips missed periods.
+//! - [`stats`]: preallocated histograms and their lock-free hand-off to the reporter.
+//! - [`reporter`]: the non-RT thread writing .hlog interval logs and percentile tables.
+//! - [`periodic`]: the loop itself ([`spawn_loop`]).
+//! - [`alloc`]: the counting global allocator proving "no allocation in the RT loops".
+//! - [`signal`]: SIGINT/SIGTERM → stop at a period boundary.
+//! - [`platform`]: kernel, PREEMPT_RT, SCHED_FIFO permission.
+//! - [`baseline`]: cyclictest on the same interval, priority and core.
 
-/// Placeholder until the model lands.
-#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
+pub mod alloc;
+pub mod baseline;
+pub mod periodic;
+pub mod platform;
+pub mod reporter;
+pub mod signal;
+pub mod stats;
+pub mod thread;
+pub mod timer;
+
+pub use periodic::{spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
+pub use platform::PlatformFacts;
+pub use reporter::{spawn_reporter, LoopReport, Reporter, ReporterConfig};
+pub use stats::{LoopCounters, LoopStats, Percentiles, StatsReceiver};
+pub use thread::{spawn_rt, RtSpec, RtStatus, RtThread};
+pub use timer::{Clock, FakeClock, MonotonicClock, PeriodicTimer, Tick};
+
+use crate::config::{in_range, key, positive, require, ConfigError, Validate};
+
+/// The `[runtime]` section: periods, priorities, cores, budgets and the bus.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RuntimeParams {}
+pub struct RuntimeParams {
+    /// EPAS + controller period, µs (dt1 of the paper: 1 ms).
+    pub period_us: u64,
+    /// Chassis period, µs (dt2; a whole multiple of `period_us`).
+    pub chassis_period_us: u64,
+    /// SCHED_FIFO priority of the EPAS loop, 1..=99.
+    pub epas_priority: u8,
+    /// SCHED_FIFO priority of the chassis loop, 1..=99 (below EPAS).
+    pub chassis_priority: u8,
+    /// CPU the EPAS loop is pinned to.
+    pub epas_core: usize,
+    /// CPU the chassis loop is pinned to.
+    pub chassis_core: usize,
+    /// Chassis steps without a fresh chassis state before the EPAS loop raises the staleness
+    /// fault (it holds the last tie-rod force meanwhile).
+    pub chassis_stale_steps: u64,
+    /// EPAS compute budget per tick, µs (target p99.9).
+    pub epas_compute_budget_us: u64,
+    /// Chassis compute budget per tick, µs (target p99.9).
+    pub chassis_compute_budget_us: u64,
+    /// Allowed ratio of the loops' wake-up latency p50/p99 to cyclictest's on the same
+    /// interval, priority and core.
+    pub wakeup_vs_baseline_factor: f64,
+    /// Interval of the .hlog histograms, ms.
+    pub report_interval_ms: u64,
+    /// Stack prefaulted by each RT thread before its first tick, KiB.
+    pub prefault_stack_kib: u64,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` before the loops start.
+    pub lock_memory: bool,
+    /// Ticks before allocation accounting starts.
+    pub warmup_ticks: u64,
+    /// iceoryx2 service-name prefix of the plant bus (`<prefix>/driver_command`, ...).
+    pub bus_prefix: String,
+}
 
-impl crate::config::Validate for RuntimeParams {
-    fn validate(&self, _prefix: &str) -> Result<(), crate::config::ConfigError> {
+impl Default for RuntimeParams {
+    fn default() -> Self {
+        Self {
+            period_us: 1000,
+            chassis_period_us: 10_000,
+            epas_priority: 80,
+            chassis_priority: 70,
+            epas_core: 0,
+            chassis_core: 1,
+            chassis_stale_steps: 3,
+            epas_compute_budget_us: 20,
+            chassis_compute_budget_us: 100,
+            wakeup_vs_baseline_factor: 1.2,
+            report_interval_ms: 1000,
+            prefault_stack_kib: 256,
+            lock_memory: true,
+            warmup_ticks: 100,
+            bus_prefix: "steerplant".into(),
+        }
+    }
+}
+
+impl RuntimeParams {
+    /// EPAS period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_us * 1000
+    }
+    /// Chassis period, ns.
+    pub fn chassis_period_ns(&self) -> u64 {
+        self.chassis_period_us * 1000
+    }
+    /// EPAS steps per chassis step.
+    pub fn chassis_ratio(&self) -> u64 {
+        self.chassis_period_us / self.period_us
+    }
+    /// The EPAS loop's thread spec.
+    pub fn epas_rt_spec(&self) -> RtSpec {
+        let mut s = RtSpec::new("epas", Some(self.epas_core), Some(self.epas_priority));
+        s.lock_memory = self.lock_memory;
+        s.prefault_stack_bytes = self.prefault_stack_kib as usize * 1024;
+        s
+    }
+    /// The chassis loop's thread spec.
+    pub fn chassis_rt_spec(&self) -> RtSpec {
+        let mut s = RtSpec::new(
+            "chassis",
+            Some(self.chassis_core),
+            Some(self.chassis_priority),
+        );
+        s.lock_memory = self.lock_memory;
+        s.prefault_stack_bytes = self.prefault_stack_kib as usize * 1024;
+        s
+    }
+    /// The EPAS loop's spec (stop flag, budget, interval) without a start time.
+    pub fn epas_loop_spec(&self) -> LoopSpec {
+        let mut l = LoopSpec::new(self.epas_rt_spec(), self.period_ns());
+        l.compute_budget_ns = self.epas_compute_budget_us * 1000;
+        l.report_interval_ns = self.report_interval_ms * 1_000_000;
+        l.warmup_ticks = self.warmup_ticks;
+        l
+    }
+    /// The chassis loop's spec.
+    pub fn chassis_loop_spec(&self) -> LoopSpec {
+        let mut l = LoopSpec::new(self.chassis_rt_spec(), self.chassis_period_ns());
+        l.compute_budget_ns = self.chassis_compute_budget_us * 1000;
+        l.report_interval_ns = self.report_interval_ms * 1_000_000;
+        l.warmup_ticks = (self.warmup_ticks / self.chassis_ratio().max(1)).max(1);
+        l
+    }
+}
+
+impl Validate for RuntimeParams {
+    fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        in_range(prefix, "period_us", self.period_us as f64, 50.0, 100_000.0)?;
+        in_range(
+            prefix,
+            "chassis_period_us",
+            self.chassis_period_us as f64,
+            self.period_us as f64,
+            1_000_000.0,
+        )?;
+        require(
+            self.chassis_period_us.is_multiple_of(self.period_us),
+            prefix,
+            "chassis_period_us",
+            self.chassis_period_us as f64,
+            "a whole multiple of runtime.period_us (Jacobi step grid)",
+        )?;
+        in_range(
+            prefix,
+            "epas_priority",
+            self.epas_priority as f64,
+            1.0,
+            99.0,
+        )?;
+        in_range(
+            prefix,
+            "chassis_priority",
+            self.chassis_priority as f64,
+            1.0,
+            99.0,
+        )?;
+        in_range(prefix, "epas_core", self.epas_core as f64, 0.0, 1023.0)?;
+        in_range(
+            prefix,
+            "chassis_core",
+            self.chassis_core as f64,
+            0.0,
+            1023.0,
+        )?;
+        in_range(
+            prefix,
+            "chassis_stale_steps",
+            self.chassis_stale_steps as f64,
+            1.0,
+            1000.0,
+        )?;
+        positive(
+            prefix,
+            "epas_compute_budget_us",
+            self.epas_compute_budget_us as f64,
+        )?;
+        require(
+            self.epas_compute_budget_us < self.period_us,
+            prefix,
+            "epas_compute_budget_us",
+            self.epas_compute_budget_us as f64,
+            "< runtime.period_us",
+        )?;
+        positive(
+            prefix,
+            "chassis_compute_budget_us",
+            self.chassis_compute_budget_us as f64,
+        )?;
+        require(
+            self.chassis_compute_budget_us < self.chassis_period_us,
+            prefix,
+            "chassis_compute_budget_us",
+            self.chassis_compute_budget_us as f64,
+            "< runtime.chassis_period_us",
+        )?;
+        in_range(
+            prefix,
+            "wakeup_vs_baseline_factor",
+            self.wakeup_vs_baseline_factor,
+            1.0,
+            100.0,
+        )?;
+        in_range(
+            prefix,
+            "report_interval_ms",
+            self.report_interval_ms as f64,
+            10.0,
+            60_000.0,
+        )?;
+        in_range(
+            prefix,
+            "prefault_stack_kib",
+            self.prefault_stack_kib as f64,
+            0.0,
+            8192.0,
+        )?;
+        in_range(prefix, "warmup_ticks", self.warmup_ticks as f64, 1.0, 1e6)?;
+        let name_ok = !self.bus_prefix.is_empty()
+            && self
+                .bus_prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-/".contains(c));
+        if !name_ok {
+            return Err(ConfigError::Invalid {
+                key: key(prefix, "bus_prefix"),
+                value: self.bus_prefix.clone(),
+                reason: "not a valid service-name prefix".into(),
+                allowed: "non-empty, [A-Za-z0-9_/-]".into(),
+            });
+        }
         Ok(())
     }
 }

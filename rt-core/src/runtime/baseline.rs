@@ -1,0 +1,222 @@
+//! The platform's own latency floor: cyclictest (Debian package `rt-tests`) at the loop's
+//! interval, priority and core, so that the loop's wake-up latency can be judged beside it.
+//!
+//! Runs `cyclictest -m -p PRIO -a CORE -t1 -i INTERVAL_US -D SECONDS -q -h MAX_US
+//! --histfile=FILE` and parses the histogram (1 µs buckets) into percentiles.
+
+use std::path::Path;
+use std::process::Command;
+
+/// How to run cyclictest.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CyclictestSpec {
+    /// Wake-up interval, µs (the loop's period).
+    pub interval_us: u64,
+    /// SCHED_FIFO priority.
+    pub priority: u8,
+    /// CPU to pin the measuring thread to.
+    pub core: usize,
+    /// Duration, s.
+    pub duration_s: u64,
+    /// Histogram range, µs (latencies above are overflows; the max is still exact).
+    pub histogram_max_us: u64,
+}
+
+impl CyclictestSpec {
+    /// 1 kHz, priority 80, core 0, 10 s, 20 ms histogram range.
+    pub fn new(interval_us: u64, priority: u8, core: usize, duration_s: u64) -> Self {
+        Self {
+            interval_us,
+            priority,
+            core,
+            duration_s,
+            histogram_max_us: 20_000,
+        }
+    }
+}
+
+/// cyclictest's latency figures, ns (from a µs histogram: resolution 1 µs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct CyclictestResult {
+    /// Samples.
+    pub count: u64,
+    /// Smallest latency.
+    pub min_ns: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 90th percentile.
+    pub p90_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// 99.9th percentile.
+    pub p999_ns: u64,
+    /// Largest latency.
+    pub max_ns: u64,
+    /// Average latency.
+    pub avg_ns: u64,
+    /// Samples above the histogram range.
+    pub overflows: u64,
+}
+
+/// Why the baseline could not be measured.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    /// cyclictest is not on PATH.
+    #[error(
+        "cyclictest not found: install it with `apt-get install rt-tests` (Debian/Ubuntu) to \
+         measure the platform's latency floor"
+    )]
+    NotInstalled,
+    /// It ran but failed.
+    #[error("cyclictest failed ({status}): {stderr}")]
+    Failed { status: String, stderr: String },
+    /// Its output did not parse.
+    #[error("cannot parse cyclictest's histogram: {0}")]
+    Parse(String),
+    /// Temporary file trouble.
+    #[error("baseline i/o: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Path of the cyclictest executable, if installed.
+pub fn cyclictest_path() -> Option<std::path::PathBuf> {
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .chain(["/usr/bin".into(), "/usr/sbin".into()])
+        .map(|d| d.join("cyclictest"))
+        .find(|p| p.is_file())
+}
+
+/// Runs cyclictest and parses its histogram.
+pub fn run_cyclictest(spec: &CyclictestSpec) -> Result<CyclictestResult, BaselineError> {
+    let exe = cyclictest_path().ok_or(BaselineError::NotInstalled)?;
+    let dir = std::env::temp_dir();
+    let hist = dir.join(format!("steerplant-cyclictest-{}.hist", std::process::id()));
+    let out = Command::new(exe)
+        .args([
+            "-m".to_string(),
+            "-p".into(),
+            spec.priority.to_string(),
+            "-a".into(),
+            spec.core.to_string(),
+            "-t1".into(),
+            "-i".into(),
+            spec.interval_us.to_string(),
+            "-D".into(),
+            spec.duration_s.to_string(),
+            "-q".into(),
+            "-h".into(),
+            spec.histogram_max_us.to_string(),
+            format!("--histfile={}", hist.display()),
+        ])
+        .output()?;
+    if !out.status.success() {
+        let _ = std::fs::remove_file(&hist);
+        return Err(BaselineError::Failed {
+            status: out.status.to_string(),
+            stderr: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        });
+    }
+    let r = parse_histfile(&hist);
+    let _ = std::fs::remove_file(&hist);
+    r
+}
+
+fn parse_histfile(p: &Path) -> Result<CyclictestResult, BaselineError> {
+    let text = std::fs::read_to_string(p)?;
+    parse_histogram(&text)
+}
+
+fn header_value(line: &str, name: &str) -> Option<u64> {
+    let rest = line.strip_prefix("# ")?.strip_prefix(name)?.trim();
+    rest.split_whitespace().next()?.parse().ok()
+}
+
+/// Parses cyclictest's `-h` histogram output (first thread's column).
+pub fn parse_histogram(text: &str) -> Result<CyclictestResult, BaselineError> {
+    let mut buckets: Vec<(u64, u64)> = Vec::new();
+    let mut r = CyclictestResult::default();
+    let mut max_us = None;
+    let mut min_us = None;
+    let mut avg_us = None;
+    for line in text.lines() {
+        if line.starts_with('#') {
+            if let Some(v) = header_value(line, "Max Latencies:") {
+                max_us = Some(v);
+            } else if let Some(v) = header_value(line, "Min Latencies:") {
+                min_us = Some(v);
+            } else if let Some(v) = header_value(line, "Avg Latencies:") {
+                avg_us = Some(v);
+            } else if let Some(v) = header_value(line, "Histogram Overflows:") {
+                r.overflows = v;
+            }
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let (Some(b), Some(c)) = (it.next(), it.next()) else {
+            continue;
+        };
+        let b: u64 = b
+            .parse()
+            .map_err(|_| BaselineError::Parse(format!("bad bucket line `{line}`")))?;
+        let c: u64 = c
+            .parse()
+            .map_err(|_| BaselineError::Parse(format!("bad bucket line `{line}`")))?;
+        buckets.push((b, c));
+    }
+    let in_range: u64 = buckets.iter().map(|b| b.1).sum();
+    r.count = in_range + r.overflows;
+    if r.count == 0 {
+        return Err(BaselineError::Parse("empty histogram".into()));
+    }
+    let max_us = max_us.ok_or_else(|| BaselineError::Parse("no `# Max Latencies` line".into()))?;
+    let quantile = |q: f64| -> u64 {
+        let target = ((q * r.count as f64).ceil() as u64).max(1);
+        let mut cum = 0;
+        for &(b, c) in &buckets {
+            cum += c;
+            if cum >= target {
+                return b;
+            }
+        }
+        max_us // in the overflow: bounded by the max
+    };
+    r.p50_ns = quantile(0.50) * 1000;
+    r.p90_ns = quantile(0.90) * 1000;
+    r.p99_ns = quantile(0.99) * 1000;
+    r.p999_ns = quantile(0.999) * 1000;
+    r.max_ns = max_us * 1000;
+    r.min_ns = min_us.unwrap_or(0) * 1000;
+    r.avg_ns = avg_us.unwrap_or(0) * 1000;
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runtime_baseline_parses_histogram() {
+        let text = "# Histogram\n000000 000000\n000010 000050\n000020 000049\n000900 000001\n\
+                    # Total: 000000100\n# Min Latencies: 00010\n# Avg Latencies: 00025\n\
+                    # Max Latencies: 00900\n# Histogram Overflows: 00000\n\
+                    # Histogram Overflow at cycle number:\n# Thread 0:\n";
+        let r = parse_histogram(text).unwrap();
+        assert_eq!(r.count, 100);
+        assert_eq!(r.p50_ns, 10_000);
+        assert_eq!(r.p90_ns, 20_000);
+        assert_eq!(r.p99_ns, 20_000);
+        assert_eq!(r.p999_ns, 900_000);
+        assert_eq!(r.max_ns, 900_000);
+        assert_eq!(r.min_ns, 10_000);
+    }
+
+    #[test]
+    fn runtime_baseline_overflow_bounded_by_max() {
+        let text = "000005 000009\n# Max Latencies: 30000\n# Histogram Overflows: 00001\n";
+        let r = parse_histogram(text).unwrap();
+        assert_eq!(r.count, 10);
+        assert_eq!(r.p50_ns, 5_000);
+        assert_eq!(r.p999_ns, 30_000_000);
+    }
+}

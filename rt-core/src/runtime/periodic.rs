@@ -1,0 +1,187 @@
+//! The periodic real-time loop: an [`RtSpec`] thread running a per-tick closure on an absolute
+//! schedule, recording [`LoopStats`] and handing intervals to the reporter.
+//!
+//! ```ignore
+//! let (handle, rx) = spawn_loop(spec, |status: &RtStatus| {
+//!     // runs on the RT thread before the first tick: build iceoryx2 ports here (not Send)
+//!     let bus = Bus::new("steerplant")?;
+//!     let mut out = bus.epas_state_writer()?;
+//!     Ok::<_, BusError>(move |tick: &Tick| {
+//!         out.publish(EpasStatePayload { step: tick.step, ..Default::default() });
+//!         Control::Continue
+//!     })
+//! })?;
+//! ```
+
+use super::alloc;
+use super::signal;
+use super::stats::{stats_channel, LoopCounters, StatsReceiver};
+use super::thread::{spawn_rt, RtSpec, RtStatus, RtThread};
+use super::timer::{monotonic_now_ns, MonotonicClock, PeriodicTimer, Tick};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// What the per-tick closure tells the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Keep going.
+    Continue,
+    /// Stop after this tick.
+    Stop,
+}
+
+/// A periodic loop's configuration.
+#[derive(Debug, Clone)]
+pub struct LoopSpec {
+    /// Thread setup (name, core, priority, memory locking, stack prefault).
+    pub rt: RtSpec,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// Compute budget per tick, ns (ticks above it are counted as budget misses; 0 = none).
+    pub compute_budget_ns: u64,
+    /// How often an interval histogram is handed to the reporter, ns.
+    pub report_interval_ns: u64,
+    /// Preallocated interval buffers in the stats channel.
+    pub stats_buffers: usize,
+    /// Ticks before allocation accounting starts (lazy initialisation of the closure).
+    pub warmup_ticks: u64,
+    /// Stop after this many ticks (0: until stopped).
+    pub max_ticks: u64,
+    /// Absolute monotonic time of step 0, ns. Loops given the same start share one step grid
+    /// (EPAS step k at start + k·1 ms, chassis step j at start + j·10 ms). `None`: one period
+    /// after the setup closure returned.
+    pub start_at_ns: Option<u64>,
+    /// The loop stops at the next period boundary once this is set.
+    pub stop: Arc<AtomicBool>,
+    /// Also stop on SIGINT/SIGTERM ([`signal::stop_requested`]).
+    pub stop_on_signal: bool,
+}
+
+impl LoopSpec {
+    /// A loop with defaults: 1 s report interval, 4 buffers, 10 warm-up ticks, runs until stopped,
+    /// stops on signals.
+    pub fn new(rt: RtSpec, period_ns: u64) -> Self {
+        Self {
+            rt,
+            period_ns,
+            compute_budget_ns: 0,
+            report_interval_ns: 1_000_000_000,
+            stats_buffers: 4,
+            warmup_ticks: 10,
+            max_ticks: 0,
+            start_at_ns: None,
+            stop: Arc::new(AtomicBool::new(false)),
+            stop_on_signal: true,
+        }
+    }
+}
+
+/// What a loop reports when it ends.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LoopSummary {
+    /// The thread's name.
+    pub name: String,
+    /// What the real-time setup achieved.
+    pub status: RtStatus,
+    /// Cumulative counters.
+    pub counters: LoopCounters,
+    /// Allocations made by the loop thread after warm-up (0 when the counting allocator is not
+    /// installed; see [`alloc::is_installed`]).
+    pub rt_allocations: u64,
+    /// Step index of the last tick.
+    pub last_step: u64,
+}
+
+/// A running loop.
+pub struct LoopHandle {
+    name: String,
+    stop: Arc<AtomicBool>,
+    thread: RtThread<Result<LoopSummary, String>>,
+}
+
+impl LoopHandle {
+    /// What the thread's real-time setup achieved.
+    pub fn status(&self) -> &RtStatus {
+        &self.thread.status
+    }
+    /// Asks the loop to stop at its next period boundary.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::Release);
+    }
+    /// The loop's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    /// True when the loop has ended.
+    pub fn is_finished(&self) -> bool {
+        self.thread.is_finished()
+    }
+    /// Waits for the loop's end. `Err` when the setup closure failed.
+    pub fn join(self) -> Result<LoopSummary, String> {
+        self.thread.join()
+    }
+}
+
+/// Spawns a periodic loop. `setup` runs on the RT thread (after pinning, SCHED_FIFO and memory
+/// locking) and returns the per-tick closure; build every bus port inside it. Returns the handle
+/// and the stats receiver to give to the reporter.
+pub fn spawn_loop<S, F, E>(spec: LoopSpec, setup: S) -> std::io::Result<(LoopHandle, StatsReceiver)>
+where
+    S: FnOnce(&RtStatus) -> Result<F, E> + Send + 'static,
+    F: FnMut(&Tick) -> Control,
+    E: std::fmt::Display,
+{
+    let (stats, rx) = stats_channel(
+        spec.stats_buffers,
+        spec.report_interval_ns,
+        spec.period_ns,
+        spec.compute_budget_ns,
+    );
+    let name = spec.rt.name.clone();
+    let stop = spec.stop.clone();
+    let thread = spawn_rt(spec.rt.clone(), move |status: &RtStatus| {
+        let mut tick_fn =
+            setup(status).map_err(|e| format!("{}: setup failed: {e}", spec.rt.name))?;
+        let mut stats = stats;
+        let mut timer = match spec.start_at_ns {
+            Some(s) => PeriodicTimer::starting_at(MonotonicClock, spec.period_ns, s),
+            None => PeriodicTimer::monotonic(spec.period_ns),
+        };
+        let mut n: u64 = 0;
+        let mut alloc_base: Option<u64> = None;
+        let mut last_step = 0;
+        loop {
+            if spec.stop.load(Ordering::Acquire)
+                || (spec.stop_on_signal && signal::stop_requested())
+            {
+                break;
+            }
+            let tick = timer.wait();
+            let ctl = tick_fn(&tick);
+            let end = timer.now_ns();
+            stats.record(&tick, end.saturating_sub(tick.woke_ns));
+            stats.maybe_handoff(end);
+            last_step = tick.step;
+            n += 1;
+            if n == spec.warmup_ticks.max(1) {
+                alloc_base = Some(alloc::thread_allocations());
+                alloc::mark_rt_thread(true);
+            }
+            if ctl == Control::Stop || (spec.max_ticks > 0 && n >= spec.max_ticks) {
+                break;
+            }
+        }
+        alloc::mark_rt_thread(false);
+        let rt_allocations = alloc_base.map_or(0, |b| alloc::thread_allocations() - b);
+        drop(tick_fn);
+        let counters = stats.finish(monotonic_now_ns());
+        Ok(LoopSummary {
+            name: spec.rt.name.clone(),
+            status: status.clone(),
+            counters,
+            rt_allocations,
+            last_step,
+        })
+    })?;
+    Ok((LoopHandle { name, stop, thread }, rx))
+}

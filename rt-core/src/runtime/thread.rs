@@ -1,0 +1,222 @@
+//! Real-time threads: pinning, SCHED_FIFO, locked memory, prefaulted stack.
+//!
+//! [`spawn_rt`] starts a thread, applies an [`RtSpec`] from inside it and reports what was
+//! achieved as an [`RtStatus`] before the body runs. Missing rights (not root, no CAP_SYS_NICE,
+//! RLIMIT_RTPRIO 0) are not fatal: the thread still runs at normal priority and the process warns
+//! once on stderr that it is not real-time.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+use thread_priority::{
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+};
+
+/// How a real-time thread is to be set up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RtSpec {
+    /// Thread name (at most 15 bytes are visible to the kernel).
+    pub name: String,
+    /// CPU to pin to; `None` leaves the affinity alone.
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority 1..=99; `None` keeps SCHED_OTHER.
+    pub priority: Option<u8>,
+    /// Call `mlockall(MCL_CURRENT | MCL_FUTURE)` (once per process).
+    pub lock_memory: bool,
+    /// Bytes of stack to touch before the body runs, so the first ticks take no page faults.
+    pub prefault_stack_bytes: usize,
+    /// Stack size of the thread, bytes (must exceed `prefault_stack_bytes` with margin).
+    pub stack_size: usize,
+}
+
+impl RtSpec {
+    /// A spec with the usual defaults: memory locked, 256 KiB of stack prefaulted, 2 MiB stack.
+    pub fn new(name: &str, core: Option<usize>, priority: Option<u8>) -> Self {
+        Self {
+            name: name.to_string(),
+            core,
+            priority,
+            lock_memory: true,
+            prefault_stack_bytes: 256 * 1024,
+            stack_size: 2 * 1024 * 1024,
+        }
+    }
+}
+
+/// What [`spawn_rt`] achieved for one thread. `problems` explains every shortfall.
+#[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
+pub struct RtStatus {
+    /// Pinned to the requested core (true when no core was requested).
+    pub pinned: bool,
+    /// Running under SCHED_FIFO at the requested priority (false when none was requested).
+    pub sched_fifo: bool,
+    /// The SCHED_FIFO priority actually in effect (0 for SCHED_OTHER).
+    pub priority: u8,
+    /// `mlockall` succeeded in this process (false when not requested).
+    pub memory_locked: bool,
+    /// Human-readable reasons for anything that failed.
+    pub problems: Vec<String>,
+}
+
+impl RtStatus {
+    /// True when every requested real-time property was obtained.
+    pub fn is_realtime(&self) -> bool {
+        self.problems.is_empty() && self.sched_fifo
+    }
+}
+
+static MLOCK_RESULT: OnceLock<Result<(), String>> = OnceLock::new();
+static WARNED: AtomicBool = AtomicBool::new(false);
+
+/// `mlockall(MCL_CURRENT | MCL_FUTURE)`, performed at most once per process; later calls return
+/// the first call's result.
+pub fn lock_memory_once() -> Result<(), String> {
+    MLOCK_RESULT
+        .get_or_init(|| {
+            // SAFETY: plain syscall without pointers.
+            let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+            if rc == 0 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "mlockall failed: {}",
+                    std::io::Error::last_os_error()
+                ))
+            }
+        })
+        .clone()
+}
+
+/// Touches `bytes` of stack below the current frame so those pages are mapped (and locked).
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) {
+    const CHUNK: usize = 16 * 1024;
+    fn touch(remaining: usize) {
+        let mut buf = [0u8; CHUNK];
+        // Write every page of the chunk; black_box keeps the optimiser from removing it.
+        let mut i = 0;
+        while i < CHUNK {
+            buf[i] = 1;
+            i += 4096;
+        }
+        std::hint::black_box(&mut buf);
+        if remaining > CHUNK {
+            touch(remaining - CHUNK);
+        }
+        std::hint::black_box(&buf);
+    }
+    if bytes > 0 {
+        touch(bytes);
+    }
+}
+
+/// Sets SCHED_FIFO at `priority` for the calling thread.
+pub fn set_current_fifo(priority: u8) -> Result<(), String> {
+    let value = ThreadPriorityValue::try_from(priority)
+        .map_err(|e| format!("SCHED_FIFO priority {priority}: {e}"))?;
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("SCHED_FIFO priority {priority} refused: {e:?}"))
+}
+
+/// The calling thread's scheduling policy and priority as the kernel sees them.
+pub fn current_sched() -> (i32, i32) {
+    let mut policy = 0;
+    let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid out-pointers for the calling thread.
+    unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
+    (policy, param.sched_priority)
+}
+
+/// Applies `spec` to the calling thread and reports what was achieved. Warns once per process on
+/// stderr when real-time could not be obtained.
+pub fn apply_to_current(spec: &RtSpec) -> RtStatus {
+    let mut st = RtStatus {
+        pinned: true,
+        ..RtStatus::default()
+    };
+    if spec.lock_memory {
+        match lock_memory_once() {
+            Ok(()) => st.memory_locked = true,
+            Err(e) => st.problems.push(e),
+        }
+    }
+    if let Some(core) = spec.core {
+        if !core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
+            st.pinned = false;
+            st.problems.push(format!("could not pin to core {core}"));
+        }
+    }
+    if let Some(prio) = spec.priority {
+        match set_current_fifo(prio) {
+            Ok(()) => {
+                let (policy, p) = current_sched();
+                st.sched_fifo = policy == libc::SCHED_FIFO;
+                st.priority = p as u8;
+            }
+            Err(e) => st.problems.push(e),
+        }
+    }
+    prefault_stack(spec.prefault_stack_bytes);
+    if !st.problems.is_empty() && !WARNED.swap(true, Ordering::Relaxed) {
+        eprintln!(
+            "warning: thread `{}` is NOT real-time ({}); running anyway, latency figures are not \
+             meaningful",
+            spec.name,
+            st.problems.join("; ")
+        );
+    }
+    st
+}
+
+/// True once some thread of this process has warned that it is not real-time.
+pub fn warned_not_realtime() -> bool {
+    WARNED.load(Ordering::Relaxed)
+}
+
+/// A running real-time thread and what its setup achieved.
+#[derive(Debug)]
+pub struct RtThread<T> {
+    /// What the thread's setup achieved.
+    pub status: RtStatus,
+    handle: std::thread::JoinHandle<T>,
+}
+
+impl<T> RtThread<T> {
+    /// Waits for the thread and returns its result (a panic in the body is re-raised).
+    pub fn join(self) -> T {
+        match self.handle.join() {
+            Ok(v) => v,
+            Err(p) => std::panic::resume_unwind(p),
+        }
+    }
+    /// True when the body has returned.
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+}
+
+/// Spawns a thread, applies `spec` inside it, and returns once the setup is done. The body gets
+/// the achieved status.
+pub fn spawn_rt<T, F>(spec: RtSpec, body: F) -> std::io::Result<RtThread<T>>
+where
+    T: Send + 'static,
+    F: FnOnce(&RtStatus) -> T + Send + 'static,
+{
+    let (tx, rx) = std::sync::mpsc::sync_channel::<RtStatus>(1);
+    let handle = std::thread::Builder::new()
+        .name(spec.name.clone())
+        .stack_size(spec.stack_size.max(spec.prefault_stack_bytes + 256 * 1024))
+        .spawn(move || {
+            let status = apply_to_current(&spec);
+            let _ = tx.send(status.clone());
+            drop(tx);
+            body(&status)
+        })?;
+    let status = rx
+        .recv()
+        .map_err(|_| std::io::Error::other("real-time thread died during setup"))?;
+    Ok(RtThread { status, handle })
+}
