@@ -90,6 +90,17 @@ pub fn cyclictest_path() -> Option<std::path::PathBuf> {
 /// Runs cyclictest and parses its histogram.
 pub fn run_cyclictest(spec: &CyclictestSpec) -> Result<CyclictestResult, BaselineError> {
     let exe = cyclictest_path().ok_or(BaselineError::NotInstalled)?;
+    run_cyclictest_at(&exe, spec)
+}
+
+/// Runs the cyclictest at `exe` ([`BaselineError::NotInstalled`] when it does not exist).
+pub fn run_cyclictest_at(
+    exe: &Path,
+    spec: &CyclictestSpec,
+) -> Result<CyclictestResult, BaselineError> {
+    if !exe.is_file() {
+        return Err(BaselineError::NotInstalled);
+    }
     let dir = std::env::temp_dir();
     let hist = dir.join(format!("steerplant-cyclictest-{}.hist", std::process::id()));
     let out = Command::new(exe)
