@@ -5,6 +5,7 @@
 //! no clock, no allocation inside a `step`, deterministic for the same inputs. The real-time
 //! runtime, the offline runner and the tests all drive the same model code.
 
+pub mod bus;
 pub mod chassis;
 pub mod config;
 pub mod epas;

@@ -1,0 +1,324 @@
+//! The plant bus on iceoryx2: `#[repr(C)]` payloads stamped with their step, one blackboard
+//! service per topic, so any role can run in its own process and outside tools can attach.
+//!
+//! # Pattern: blackboard, not publish-subscribe
+//! Every topic is a last-value signal sampled with zero-order hold (the Jacobi convention): a
+//! consumer wants the newest value and its step, never a queue. iceoryx2's blackboard gives
+//! exactly that, and its `EntryHandleMut::update_with_copy` / `EntryHandle::get` do not allocate
+//! (measured in `tests/bus_alloc.rs` with the counting allocator: 0 allocations per sample),
+//! while publish-subscribe's `loan_uninit` / `send_copy` allocate once per sample in 0.10. The
+//! writer side is a seqlock-like lock-free atomic (`UnrestrictedAtomic`): the writer never
+//! waits, a reader retries only while a write is in progress.
+//!
+//! # Services
+//! `<prefix>/driver_command`, `<prefix>/epas_state`, `<prefix>/chassis_state`,
+//! `<prefix>/plant_status`; each a blackboard with key `0u64` holding one payload. Each has one
+//! writer and up to [`MAX_READERS`] readers. Whoever comes first creates the service (initial
+//! value: the payload's `Default`, `seq == 0` meaning "never written"); the others open it.
+//!
+//! # Threads and processes
+//! Ports are not `Send`: each thread builds its own [`Bus`] (an iceoryx2 node) and its ports
+//! before its loop starts. [`Bus::new`] first removes the stale resources of dead nodes (a
+//! process killed with `kill -9`), so a restarted role can create its writer again.
+
+pub mod payload;
+
+pub use payload::{
+    BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload,
+};
+
+use iceoryx2::node::{NodeState, NodeView};
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::port_factory::blackboard::PortFactory;
+use std::time::{Duration, Instant};
+
+/// Readers each topic supports (the roles plus outside tools).
+pub const MAX_READERS: usize = 16;
+/// Nodes that may hold each service at once.
+pub const MAX_NODES: usize = 32;
+/// The blackboard key of the single entry of each topic service.
+pub const ENTRY_KEY: u64 = 0;
+
+type Svc = ipc::Service;
+
+/// What went wrong on the bus.
+#[derive(Debug, thiserror::Error, Clone, PartialEq, Eq)]
+pub enum BusError {
+    /// A name is not a valid iceoryx2 node or service name.
+    #[error("invalid bus name `{0}`")]
+    InvalidName(String),
+    /// An iceoryx2 operation failed.
+    #[error("iceoryx2: {what}: {detail}")]
+    Iceoryx {
+        /// The operation.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+fn ice<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> BusError + '_ {
+    move |e| BusError::Iceoryx {
+        what: what.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// What [`cleanup_dead_nodes`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes found alive.
+    pub alive: u64,
+    /// Dead nodes whose stale resources were removed.
+    pub removed: u64,
+    /// Dead nodes that could not be removed (permissions, another cleaner).
+    pub failed: u64,
+}
+
+/// Lists all iceoryx2 nodes of the global config and removes the stale resources of dead ones
+/// (processes that died without cleaning up, e.g. `kill -9`).
+pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
+    let mut dead = Vec::new();
+    let mut report = CleanupReport::default();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => dead.push(view),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(ice("listing nodes"))?;
+    for view in dead {
+        let pid = view.details().as_ref().map(|d| d.process_id());
+        match view.try_remove_stale_resources() {
+            Ok(()) => report.removed += 1,
+            Err(e) => {
+                report.failed += 1;
+                eprintln!("warning: could not clean up dead iceoryx2 node (pid {pid:?}): {e:?}");
+            }
+        }
+    }
+    Ok(report)
+}
+
+/// A thread's handle on the plant bus: one iceoryx2 node. Not `Send`: build it in the thread
+/// that uses it, before the loop.
+pub struct Bus {
+    node: Node<Svc>,
+    prefix: String,
+    cleanup: CleanupReport,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("prefix", &self.prefix)
+            .field("node", self.node.name())
+            .finish()
+    }
+}
+
+impl Bus {
+    /// Attaches to the bus whose services are named `<prefix>/<topic>`, as node `<prefix>`.
+    /// Removes dead nodes' stale resources first.
+    pub fn new(prefix: &str) -> Result<Self, BusError> {
+        Self::with_node_name(prefix, &prefix.replace('/', "-"))
+    }
+
+    /// Like [`Bus::new`] with an explicit node name (e.g. `steerplant-epas`), which is what
+    /// `iox2 node list` shows.
+    pub fn with_node_name(prefix: &str, node_name: &str) -> Result<Self, BusError> {
+        if prefix.is_empty() {
+            return Err(BusError::InvalidName(prefix.into()));
+        }
+        let cleanup = cleanup_dead_nodes()?;
+        let name = NodeName::new(node_name).map_err(|_| BusError::InvalidName(node_name.into()))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            // The runtime installs its own SIGINT/SIGTERM handlers (runtime::signal).
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(ice("creating node"))?;
+        Ok(Self {
+            node,
+            prefix: prefix.to_string(),
+            cleanup,
+        })
+    }
+
+    /// The service-name prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// What the stale-resource cleanup did when this handle was created.
+    pub fn cleanup_report(&self) -> CleanupReport {
+        self.cleanup
+    }
+
+    /// The full service name of a topic.
+    pub fn service_name<T: BusPayload>(&self) -> String {
+        format!("{}/{}", self.prefix, T::TOPIC)
+    }
+
+    fn service<T: BusPayload>(&self) -> Result<PortFactory<Svc, u64>, BusError> {
+        let full = self.service_name::<T>();
+        let name = ServiceName::new(&full).map_err(|_| BusError::InvalidName(full.clone()))?;
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            let open = self
+                .node
+                .service_builder(&name)
+                .blackboard_opener::<u64>()
+                .max_readers(MAX_READERS)
+                .max_nodes(MAX_NODES)
+                .open();
+            let retry = match open {
+                Ok(f) => return Ok(f),
+                Err(BlackboardOpenError::DoesNotExist) => {
+                    let created = self
+                        .node
+                        .service_builder(&name)
+                        .blackboard_creator::<u64>()
+                        .max_readers(MAX_READERS)
+                        .max_nodes(MAX_NODES)
+                        .add::<T>(ENTRY_KEY, T::default())
+                        .create();
+                    match created {
+                        Ok(f) => return Ok(f),
+                        // Someone else won the race or is still creating: open again.
+                        Err(
+                            BlackboardCreateError::AlreadyExists
+                            | BlackboardCreateError::IsBeingCreatedByAnotherInstance
+                            | BlackboardCreateError::HangsInCreation,
+                        ) => format!("{full}: creation race"),
+                        Err(e) => return Err(ice("creating blackboard")(e)),
+                    }
+                }
+                Err(
+                    e @ (BlackboardOpenError::IsMarkedForDestruction
+                    | BlackboardOpenError::HangsInCreation
+                    | BlackboardOpenError::ServiceInCorruptedState
+                    | BlackboardOpenError::InsufficientPermissions),
+                ) => {
+                    // A previous owner is going away or died mid-creation.
+                    let _ = cleanup_dead_nodes();
+                    format!("{full}: {e:?}")
+                }
+                Err(e) => return Err(ice("opening blackboard")(e)),
+            };
+            if Instant::now() > deadline {
+                return Err(BusError::Iceoryx {
+                    what: "opening blackboard".into(),
+                    detail: retry,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// The writer of topic `T` (one per topic on the whole bus). Retries briefly while a dead
+    /// writer's port is being cleaned up.
+    pub fn writer<T: BusPayload>(&self) -> Result<BusWriter<T>, BusError> {
+        let service = self.service::<T>()?;
+        let deadline = Instant::now() + Duration::from_secs(1);
+        let writer = loop {
+            match service.writer_builder().create() {
+                Ok(w) => break w,
+                Err(e) => {
+                    if Instant::now() > deadline {
+                        return Err(ice("creating writer (is another writer alive?)")(e));
+                    }
+                    let _ = cleanup_dead_nodes();
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        };
+        let entry = writer.entry::<T>(&ENTRY_KEY).map_err(ice("writer entry"))?;
+        let seq = {
+            // Continue the sequence of a previous writer (a restarted role) so readers see
+            // strictly increasing sequence numbers.
+            let reader = service.reader_builder().create().map_err(ice("reader"))?;
+            let h = reader.entry::<T>(&ENTRY_KEY).map_err(ice("reader entry"))?;
+            let v = *h.get();
+            v.seq()
+        };
+        Ok(BusWriter {
+            entry,
+            _writer: writer,
+            _service: service,
+            seq,
+        })
+    }
+
+    /// A reader of topic `T`.
+    pub fn reader<T: BusPayload>(&self) -> Result<BusReader<T>, BusError> {
+        let service = self.service::<T>()?;
+        let reader = service
+            .reader_builder()
+            .create()
+            .map_err(ice("creating reader"))?;
+        let entry = reader.entry::<T>(&ENTRY_KEY).map_err(ice("reader entry"))?;
+        Ok(BusReader {
+            entry,
+            _reader: reader,
+            _service: service,
+            last_seq: 0,
+        })
+    }
+}
+
+/// Writes topic `T`. Fields drop in declaration order: the entry before its writer and service.
+pub struct BusWriter<T: BusPayload> {
+    entry: EntryHandleMut<Svc, u64, T>,
+    _writer: Writer<Svc, u64>,
+    _service: PortFactory<Svc, u64>,
+    seq: u64,
+}
+
+impl<T: BusPayload> BusWriter<T> {
+    /// Publishes `value` (its `step` as given), stamping the next sequence number. Never
+    /// allocates, never blocks. Returns the sequence number.
+    #[inline]
+    pub fn publish(&mut self, mut value: T) -> u64 {
+        self.seq += 1;
+        value.set_seq(self.seq);
+        self.entry.update_with_copy(value);
+        self.seq
+    }
+    /// The sequence number of the last publication.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// Reads topic `T`.
+pub struct BusReader<T: BusPayload> {
+    entry: EntryHandle<Svc, u64, T>,
+    _reader: Reader<Svc, u64>,
+    _service: PortFactory<Svc, u64>,
+    last_seq: u64,
+}
+
+impl<T: BusPayload> BusReader<T> {
+    /// The newest value (the default with `seq == 0` when never written). Never allocates.
+    #[inline]
+    pub fn read(&self) -> T {
+        *self.entry.get()
+    }
+    /// The newest value if it was published since the last `read_new` (by sequence number).
+    #[inline]
+    pub fn read_new(&mut self) -> Option<T> {
+        let v = self.read();
+        if v.seq() != self.last_seq {
+            self.last_seq = v.seq();
+            Some(v)
+        } else {
+            None
+        }
+    }
+}

@@ -1,0 +1,148 @@
+//! Bus payloads: `#[repr(C)]`, `Copy`, fixed layout, no pointers, so other processes and
+//! languages can map them. Every payload starts with `step` (the period index of the value,
+//! see the runtime's step grid) and `seq` (the writer's publication counter, 0 = never
+//! written). SI units unless the name says otherwise.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Implemented by every payload type.
+pub trait BusPayload: Copy + Default + ZeroCopySend + std::fmt::Debug + 'static {
+    /// Topic name (the service is `<prefix>/<TOPIC>`).
+    const TOPIC: &'static str;
+    /// The step the value belongs to.
+    fn step(&self) -> u64;
+    /// The writer's sequence number (0: never written).
+    fn seq(&self) -> u64;
+    /// Sets the sequence number (the writer does this).
+    fn set_seq(&mut self, seq: u64);
+}
+
+macro_rules! payload {
+    ($t:ty, $topic:literal) => {
+        impl BusPayload for $t {
+            const TOPIC: &'static str = $topic;
+            #[inline]
+            fn step(&self) -> u64 {
+                self.step
+            }
+            #[inline]
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            #[inline]
+            fn set_seq(&mut self, seq: u64) {
+                self.seq = seq;
+            }
+        }
+    };
+}
+
+/// What the simulator (driver) commands: from CAN or a built-in scenario.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::DriverCommand")]
+#[repr(C)]
+pub struct DriverCommand {
+    /// EPAS step this command is meant for.
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Driver's steering-wheel torque, N m.
+    pub steering_torque: f64,
+    /// External (lane-keeping) torque request at the handwheel, N m.
+    pub external_request: f64,
+    /// Vehicle-speed override, m/s (used when `speed_override_valid != 0`).
+    pub vehicle_speed_override: f64,
+    /// 1 when the external request is enabled.
+    pub external_enable: u8,
+    /// 1 when `vehicle_speed_override` is valid.
+    pub speed_override_valid: u8,
+    /// Alive counter of the source (CAN), wraps.
+    pub alive: u8,
+    /// Padding, keep zero.
+    pub _pad: [u8; 5],
+    /// Monotonic time the command was received, ns (end-to-end latency).
+    pub rx_time_ns: u64,
+}
+payload!(DriverCommand, "driver_command");
+
+/// EPAS mechanics and controller output of one EPAS step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::EpasStatePayload")]
+#[repr(C)]
+pub struct EpasStatePayload {
+    /// EPAS step the state belongs to (the end of step `step`).
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Steering-wheel angle, rad.
+    pub swa: f64,
+    /// Steering-wheel angular rate, rad/s.
+    pub swa_rate: f64,
+    /// Torsion-bar torque, N m.
+    pub torsion_bar_torque: f64,
+    /// Rack position, m.
+    pub rack_position: f64,
+    /// Rack velocity, m/s.
+    pub rack_velocity: f64,
+    /// Rack force (the assist force on the rack), N.
+    pub rack_force: f64,
+    /// Motor speed, rad/s.
+    pub motor_speed: f64,
+    /// Motor torque, N m.
+    pub motor_torque: f64,
+    /// Monotonic time of the driver command that produced this state, ns (end-to-end).
+    pub source_rx_time_ns: u64,
+}
+payload!(EpasStatePayload, "epas_state");
+
+/// Reduced-chassis output of one chassis step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::ChassisStatePayload")]
+#[repr(C)]
+pub struct ChassisStatePayload {
+    /// Chassis step the state belongs to (in chassis periods).
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Tie-rod force along the rack, N.
+    pub tie_rod_force: f64,
+    /// Yaw rate, rad/s.
+    pub yaw_rate: f64,
+    /// Lateral velocity, m/s.
+    pub lateral_velocity: f64,
+    /// Lateral acceleration, m/s^2.
+    pub lateral_acceleration: f64,
+    /// Left road-wheel angle, rad.
+    pub road_wheel_angle_left: f64,
+    /// Right road-wheel angle, rad.
+    pub road_wheel_angle_right: f64,
+    /// Rack position the chassis used, m.
+    pub rack_position: f64,
+    /// Vehicle speed, m/s.
+    pub vehicle_speed: f64,
+}
+payload!(ChassisStatePayload, "chassis_state");
+
+/// Plant health, written by the EPAS loop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::PlantStatusPayload")]
+#[repr(C)]
+pub struct PlantStatusPayload {
+    /// EPAS step of the status.
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Operating mode (runtime-defined enumeration).
+    pub mode: u32,
+    /// Active faults, one bit each (runtime-defined).
+    pub fault_bits: u32,
+    /// EPAS overruns so far.
+    pub epas_overruns: u64,
+    /// Chassis overruns so far.
+    pub chassis_overruns: u64,
+    /// Consecutive chassis steps without a fresh chassis state.
+    pub stale_chassis_steps: u64,
+    /// EPAS ticks so far.
+    pub epas_ticks: u64,
+}
+payload!(PlantStatusPayload, "plant_status");
