@@ -12,9 +12,19 @@
 //!
 //! # Services
 //! `<prefix>/driver_command`, `<prefix>/epas_state`, `<prefix>/chassis_state`,
-//! `<prefix>/plant_status`; each a blackboard with key `0u64` holding one payload. Each has one
-//! writer and up to [`MAX_READERS`] readers. Whoever comes first creates the service (initial
-//! value: the payload's `Default`, `seq == 0` meaning "never written"); the others open it.
+//! `<prefix>/plant_status`; each a blackboard with one writer and up to [`MAX_READERS`] readers.
+//! Whoever comes first creates the service (initial value: the payload's `Default`, `seq == 0`
+//! meaning "never written"); the others open it.
+//!
+//! # Writer slots (surviving `kill -9` of a writer)
+//! In iceoryx2 0.10 a blackboard entry remembers that it has a writer (`has_producer`) in shared
+//! memory; a writer killed with `kill -9` never releases it, and removing the dead node's stale
+//! resources frees its writer *port* but not that flag, so a restarted writer gets
+//! `EntryHandleMutError::HandleAlreadyExists` for as long as any reader keeps the service alive.
+//! Each topic therefore holds [`WRITER_SLOTS`] entries (keys `0..WRITER_SLOTS`): a writer takes
+//! the first free one and continues the sequence number; a reader returns the entry with the
+//! highest sequence number. A role may thus be killed and restarted `WRITER_SLOTS - 1` times
+//! while the service lives (it is re-created fresh once every role has let go of it).
 //!
 //! # Threads and processes
 //! Ports are not `Send`: each thread builds its own [`Bus`] (an iceoryx2 node) and its ports
@@ -29,7 +39,7 @@ pub use payload::{
 
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::port::reader::{EntryHandle, Reader};
-use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
 use iceoryx2::service::port_factory::blackboard::PortFactory;
@@ -39,8 +49,8 @@ use std::time::{Duration, Instant};
 pub const MAX_READERS: usize = 16;
 /// Nodes that may hold each service at once.
 pub const MAX_NODES: usize = 32;
-/// The blackboard key of the single entry of each topic service.
-pub const ENTRY_KEY: u64 = 0;
+/// Entries (writer slots) per topic service; see the module documentation.
+pub const WRITER_SLOTS: u64 = 8;
 
 type Svc = ipc::Service;
 
@@ -135,6 +145,10 @@ impl Bus {
         if prefix.is_empty() {
             return Err(BusError::InvalidName(prefix.into()));
         }
+        static QUIET: std::sync::Once = std::sync::Once::new();
+        // iceoryx2 warns on stderr about the missing config file etc.; keep errors only unless
+        // the user asks for more with IOX2_LOG_LEVEL.
+        QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
         let cleanup = cleanup_dead_nodes()?;
         let name = NodeName::new(node_name).map_err(|_| BusError::InvalidName(node_name.into()))?;
         let node = NodeBuilder::new()
@@ -186,7 +200,7 @@ impl Bus {
                         .blackboard_creator::<u64>()
                         .max_readers(MAX_READERS)
                         .max_nodes(MAX_NODES)
-                        .add::<T>(ENTRY_KEY, T::default())
+                        .add_slots::<T>()
                         .create();
                     match created {
                         Ok(f) => return Ok(f),
@@ -238,20 +252,45 @@ impl Bus {
                 }
             }
         };
-        let entry = writer.entry::<T>(&ENTRY_KEY).map_err(ice("writer entry"))?;
+        let mut slot = None;
+        for key in 0..WRITER_SLOTS {
+            match writer.entry::<T>(&key) {
+                Ok(e) => {
+                    slot = Some((key, e));
+                    break;
+                }
+                // Held by a live writer (impossible: we hold the only writer port) or left
+                // taken by a writer that was killed: try the next slot.
+                Err(EntryHandleMutError::HandleAlreadyExists) => continue,
+                Err(e) => return Err(ice("writer entry")(e)),
+            }
+        }
+        let Some((slot, entry)) = slot else {
+            return Err(BusError::Iceoryx {
+                what: format!("writing {}", self.service_name::<T>()),
+                detail: format!(
+                    "all {WRITER_SLOTS} writer slots were left taken by killed writers; stop \
+                     every role attached to this bus so the service is re-created"
+                ),
+            });
+        };
+        // Continue the sequence of a previous writer (a restarted role) so readers see strictly
+        // increasing sequence numbers.
         let seq = {
-            // Continue the sequence of a previous writer (a restarted role) so readers see
-            // strictly increasing sequence numbers.
             let reader = service.reader_builder().create().map_err(ice("reader"))?;
-            let h = reader.entry::<T>(&ENTRY_KEY).map_err(ice("reader entry"))?;
-            let v = *h.get();
-            v.seq()
+            let mut max = 0;
+            for key in 0..WRITER_SLOTS {
+                let h = reader.entry::<T>(&key).map_err(ice("reader entry"))?;
+                max = max.max(h.get().seq());
+            }
+            max
         };
         Ok(BusWriter {
             entry,
             _writer: writer,
             _service: service,
             seq,
+            slot,
         })
     }
 
@@ -262,9 +301,11 @@ impl Bus {
             .reader_builder()
             .create()
             .map_err(ice("creating reader"))?;
-        let entry = reader.entry::<T>(&ENTRY_KEY).map_err(ice("reader entry"))?;
+        let entries = (0..WRITER_SLOTS)
+            .map(|k| reader.entry::<T>(&k).map_err(ice("reader entry")))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(BusReader {
-            entry,
+            entries,
             _reader: reader,
             _service: service,
             last_seq: 0,
@@ -278,6 +319,7 @@ pub struct BusWriter<T: BusPayload> {
     _writer: Writer<Svc, u64>,
     _service: PortFactory<Svc, u64>,
     seq: u64,
+    slot: u64,
 }
 
 impl<T: BusPayload> BusWriter<T> {
@@ -294,21 +336,33 @@ impl<T: BusPayload> BusWriter<T> {
     pub fn seq(&self) -> u64 {
         self.seq
     }
+    /// The writer slot (blackboard key) this writer holds; > 0 after a killed writer.
+    pub fn slot(&self) -> u64 {
+        self.slot
+    }
 }
 
 /// Reads topic `T`.
 pub struct BusReader<T: BusPayload> {
-    entry: EntryHandle<Svc, u64, T>,
+    entries: Vec<EntryHandle<Svc, u64, T>>,
     _reader: Reader<Svc, u64>,
     _service: PortFactory<Svc, u64>,
     last_seq: u64,
 }
 
 impl<T: BusPayload> BusReader<T> {
-    /// The newest value (the default with `seq == 0` when never written). Never allocates.
+    /// The newest value (the default with `seq == 0` when never written): the writer slot with
+    /// the highest sequence number. Never allocates.
     #[inline]
     pub fn read(&self) -> T {
-        *self.entry.get()
+        let mut best = *self.entries[0].get();
+        for e in &self.entries[1..] {
+            let v = *e.get();
+            if v.seq() > best.seq() {
+                best = v;
+            }
+        }
+        best
     }
     /// The newest value if it was published since the last `read_new` (by sequence number).
     #[inline]
@@ -320,5 +374,18 @@ impl<T: BusPayload> BusReader<T> {
         } else {
             None
         }
+    }
+}
+
+trait AddSlots {
+    fn add_slots<T: BusPayload>(self) -> Self;
+}
+
+impl AddSlots for iceoryx2::service::builder::blackboard::Creator<u64, Svc> {
+    fn add_slots<T: BusPayload>(mut self) -> Self {
+        for key in 0..WRITER_SLOTS {
+            self = self.add::<T>(key, T::default());
+        }
+        self
     }
 }
