@@ -1,0 +1,54 @@
+//! The `[runtime]` section of configs/default.toml: complete, equal to `RuntimeParams::default`,
+//! validated with key paths in the errors, and overridable with `--set`.
+
+use rt_core::config::{apply_override, parse_table, ConfigError, Validate, DEFAULT_TOML};
+use rt_core::runtime::RuntimeParams;
+
+fn runtime_table() -> toml::Table {
+    let t = parse_table(DEFAULT_TOML, "embedded default").unwrap();
+    t["runtime"].as_table().unwrap().clone()
+}
+
+fn parse(t: toml::Table) -> RuntimeParams {
+    toml::from_str(&toml::to_string(&t).unwrap()).unwrap()
+}
+
+#[test]
+fn runtime_config_default_section_matches_default_and_validates() {
+    let p = parse(runtime_table());
+    assert_eq!(p, RuntimeParams::default());
+    p.validate("runtime").unwrap();
+    assert_eq!(p.chassis_ratio(), 10);
+    assert_eq!(p.epas_rt_spec().priority, Some(80));
+    assert_eq!(p.epas_loop_spec().compute_budget_ns, 20_000);
+}
+
+#[test]
+fn runtime_config_errors_name_the_key() {
+    let mut t = parse_table(DEFAULT_TOML, "embedded default").unwrap();
+    apply_override(&mut t, "runtime.chassis_period_us=1500").unwrap();
+    let p = parse(t["runtime"].as_table().unwrap().clone());
+    match p.validate("runtime") {
+        Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "runtime.chassis_period_us"),
+        other => panic!("{other:?}"),
+    }
+    let mut p = RuntimeParams::default();
+    p.epas_priority = 0;
+    assert!(matches!(p.validate("runtime"),
+        Err(ConfigError::Invalid { key, .. }) if key == "runtime.epas_priority"));
+    let mut p = RuntimeParams::default();
+    p.bus_prefix = "bad name".into();
+    assert!(matches!(p.validate("runtime"),
+        Err(ConfigError::Invalid { key, .. }) if key == "runtime.bus_prefix"));
+    let mut p = RuntimeParams::default();
+    p.epas_compute_budget_us = 1000;
+    assert!(p.validate("runtime").is_err());
+}
+
+#[test]
+fn runtime_config_unknown_key_is_rejected() {
+    let mut t = runtime_table();
+    t.insert("perod_us".into(), toml::Value::Integer(1000));
+    let r: Result<RuntimeParams, _> = toml::from_str(&toml::to_string(&t).unwrap());
+    assert!(r.unwrap_err().to_string().contains("perod_us"));
+}
