@@ -32,16 +32,22 @@ fn runtime_config_errors_name_the_key() {
         Err(ConfigError::Invalid { key, .. }) => assert_eq!(key, "runtime.chassis_period_us"),
         other => panic!("{other:?}"),
     }
-    let mut p = RuntimeParams::default();
-    p.epas_priority = 0;
+    let p = RuntimeParams {
+        epas_priority: 0,
+        ..Default::default()
+    };
     assert!(matches!(p.validate("runtime"),
         Err(ConfigError::Invalid { key, .. }) if key == "runtime.epas_priority"));
-    let mut p = RuntimeParams::default();
-    p.bus_prefix = "bad name".into();
+    let p = RuntimeParams {
+        bus_prefix: "bad name".into(),
+        ..Default::default()
+    };
     assert!(matches!(p.validate("runtime"),
         Err(ConfigError::Invalid { key, .. }) if key == "runtime.bus_prefix"));
-    let mut p = RuntimeParams::default();
-    p.epas_compute_budget_us = 1000;
+    let p = RuntimeParams {
+        epas_compute_budget_us: 1000,
+        ..Default::default()
+    };
     assert!(p.validate("runtime").is_err());
 }
 
