@@ -81,3 +81,33 @@ fn bus_roundtrip_single_writer_per_topic() {
     assert!(bus.writer::<PlantStatusPayload>().is_err());
     assert!(t0.elapsed() < std::time::Duration::from_secs(3));
 }
+
+#[test]
+fn bus_roundtrip_read_at_holds_and_defers_future_values() {
+    let bus = Bus::new(&prefix("zoh")).unwrap();
+    let mut w = bus.writer::<ChassisStatePayload>().unwrap();
+    let mut r = bus.reader::<ChassisStatePayload>().unwrap();
+    assert!(r.read_at(0).is_none(), "nothing seen yet");
+    let put = |w: &mut rt_core::bus::BusWriter<ChassisStatePayload>, step: u64| {
+        w.publish(ChassisStatePayload {
+            step,
+            tie_rod_force: step as f64,
+            ..Default::default()
+        });
+    };
+    put(&mut w, 0);
+    assert_eq!(r.read_at(0).unwrap().step, 0);
+    assert_eq!(r.read_at(0).unwrap().step, 0, "held");
+    // The producer runs ahead: step 1 is published while the consumer still needs step 0.
+    put(&mut w, 1);
+    assert_eq!(r.read_at(0).unwrap().step, 0, "future value deferred");
+    assert_eq!(
+        r.read_at(1).unwrap().step,
+        1,
+        "and used when its step comes"
+    );
+    // A missed producer step: the consumer holds the last one (stale by one step).
+    assert_eq!(r.read_at(2).unwrap().step, 1);
+    put(&mut w, 3);
+    assert_eq!(r.read_at(3).unwrap().step, 3);
+}

@@ -67,12 +67,17 @@ fn runtime_demo_two_loops_over_the_bus() {
         let mut chassis = bus.reader::<ChassisStatePayload>()?;
         let mut force = 0.0;
         let mut x = 0.0f64;
+        let mut last_chassis_step = u64::MAX;
         Ok::<_, BusError>(move |t: &Tick| {
-            if let Some(c) = chassis.read_new() {
-                cs.fetch_add(1, Ordering::Relaxed);
-                // Chassis step j is published during EPAS steps 10j..10j+9.
+            // Zero-order hold on the step grid: chassis step j is valid for EPAS steps
+            // 10j..10j+9, even when this tick runs late and the chassis already published j+1.
+            if let Some(c) = chassis.read_at(t.step / ratio) {
                 if c.step > t.step / ratio {
                     se.fetch_add(1, Ordering::Relaxed);
+                }
+                if c.step != last_chassis_step {
+                    cs.fetch_add(1, Ordering::Relaxed);
+                    last_chassis_step = c.step;
                 }
                 force = c.tie_rod_force;
             }

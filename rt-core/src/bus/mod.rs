@@ -309,6 +309,8 @@ impl Bus {
             _reader: reader,
             _service: service,
             last_seq: 0,
+            held: None,
+            ahead: None,
         })
     }
 }
@@ -348,6 +350,8 @@ pub struct BusReader<T: BusPayload> {
     _reader: Reader<Svc, u64>,
     _service: PortFactory<Svc, u64>,
     last_seq: u64,
+    held: Option<T>,
+    ahead: Option<T>,
 }
 
 impl<T: BusPayload> BusReader<T> {
@@ -374,6 +378,32 @@ impl<T: BusPayload> BusReader<T> {
         } else {
             None
         }
+    }
+
+    /// Zero-order-hold sampling on the step grid: the newest value whose `step <= max_step`,
+    /// `None` until one has been seen. A value from a later step (the producer ran ahead while
+    /// this reader was late) is kept aside and used once `max_step` reaches it, so a late tick
+    /// uses the value the offline Jacobi run would use. Never allocates.
+    ///
+    /// Call it every tick; mixing it with [`read_new`](Self::read_new) on the same reader
+    /// shares the "seen" sequence number.
+    #[inline]
+    pub fn read_at(&mut self, max_step: u64) -> Option<T> {
+        if let Some(v) = self.read_new() {
+            if v.step() <= max_step {
+                self.held = Some(v);
+                self.ahead = None;
+            } else {
+                self.ahead = Some(v);
+            }
+        }
+        if let Some(a) = self.ahead {
+            if a.step() <= max_step {
+                self.held = Some(a);
+                self.ahead = None;
+            }
+        }
+        self.held
     }
 }
 
