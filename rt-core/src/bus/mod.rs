@@ -1,0 +1,421 @@
+//! The plant bus on iceoryx2: `#[repr(C)]` payloads stamped with their step, one blackboard
+//! service per topic, so any role can run in its own process and outside tools can attach.
+//!
+//! # Pattern: blackboard, not publish-subscribe
+//! Every topic is a last-value signal sampled with zero-order hold (the Jacobi convention): a
+//! consumer wants the newest value and its step, never a queue. iceoryx2's blackboard gives
+//! exactly that, and its `EntryHandleMut::update_with_copy` / `EntryHandle::get` do not allocate
+//! (measured in `tests/bus_alloc.rs` with the counting allocator: 0 allocations per sample),
+//! while publish-subscribe's `loan_uninit` / `send_copy` allocate once per sample in 0.10. The
+//! writer side is a seqlock-like lock-free atomic (`UnrestrictedAtomic`): the writer never
+//! waits, a reader retries only while a write is in progress.
+//!
+//! # Services
+//! `<prefix>/driver_command`, `<prefix>/epas_state`, `<prefix>/chassis_state`,
+//! `<prefix>/plant_status`; each a blackboard with one writer and up to [`MAX_READERS`] readers.
+//! Whoever comes first creates the service (initial value: the payload's `Default`, `seq == 0`
+//! meaning "never written"); the others open it.
+//!
+//! # Writer slots (surviving `kill -9` of a writer)
+//! In iceoryx2 0.10 a blackboard entry remembers that it has a writer (`has_producer`) in shared
+//! memory; a writer killed with `kill -9` never releases it, and removing the dead node's stale
+//! resources frees its writer *port* but not that flag, so a restarted writer gets
+//! `EntryHandleMutError::HandleAlreadyExists` for as long as any reader keeps the service alive.
+//! Each topic therefore holds [`WRITER_SLOTS`] entries (keys `0..WRITER_SLOTS`): a writer takes
+//! the first free one and continues the sequence number; a reader returns the entry with the
+//! highest sequence number. A role may thus be killed and restarted `WRITER_SLOTS - 1` times
+//! while the service lives (it is re-created fresh once every role has let go of it).
+//!
+//! # Threads and processes
+//! Ports are not `Send`: each thread builds its own [`Bus`] (an iceoryx2 node) and its ports
+//! before its loop starts. [`Bus::new`] first removes the stale resources of dead nodes (a
+//! process killed with `kill -9`), so a restarted role can create its writer again.
+
+pub mod payload;
+
+pub use payload::{
+    BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload,
+};
+
+use iceoryx2::node::{NodeState, NodeView};
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
+use iceoryx2::service::port_factory::blackboard::PortFactory;
+use std::time::{Duration, Instant};
+
+/// Readers each topic supports (the roles plus outside tools).
+pub const MAX_READERS: usize = 16;
+/// Nodes that may hold each service at once.
+pub const MAX_NODES: usize = 32;
+/// Entries (writer slots) per topic service; see the module documentation.
+pub const WRITER_SLOTS: u64 = 8;
+
+type Svc = ipc::Service;
+
+/// What went wrong on the bus.
+#[derive(Debug, thiserror::Error, Clone, PartialEq, Eq)]
+pub enum BusError {
+    /// A name is not a valid iceoryx2 node or service name.
+    #[error("invalid bus name `{0}`")]
+    InvalidName(String),
+    /// An iceoryx2 operation failed.
+    #[error("iceoryx2: {what}: {detail}")]
+    Iceoryx {
+        /// The operation.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+fn ice<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> BusError + '_ {
+    move |e| BusError::Iceoryx {
+        what: what.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// What [`cleanup_dead_nodes`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes found alive.
+    pub alive: u64,
+    /// Dead nodes whose stale resources were removed.
+    pub removed: u64,
+    /// Dead nodes that could not be removed (permissions, another cleaner).
+    pub failed: u64,
+}
+
+/// Lists all iceoryx2 nodes of the global config and removes the stale resources of dead ones
+/// (processes that died without cleaning up, e.g. `kill -9`).
+pub fn cleanup_dead_nodes() -> Result<CleanupReport, BusError> {
+    let mut dead = Vec::new();
+    let mut report = CleanupReport::default();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => dead.push(view),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(ice("listing nodes"))?;
+    for view in dead {
+        let pid = view.details().as_ref().map(|d| d.process_id());
+        match view.try_remove_stale_resources() {
+            Ok(()) => report.removed += 1,
+            Err(e) => {
+                report.failed += 1;
+                eprintln!("warning: could not clean up dead iceoryx2 node (pid {pid:?}): {e:?}");
+            }
+        }
+    }
+    Ok(report)
+}
+
+/// A thread's handle on the plant bus: one iceoryx2 node. Not `Send`: build it in the thread
+/// that uses it, before the loop.
+pub struct Bus {
+    node: Node<Svc>,
+    prefix: String,
+    cleanup: CleanupReport,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("prefix", &self.prefix)
+            .field("node", self.node.name())
+            .finish()
+    }
+}
+
+impl Bus {
+    /// Attaches to the bus whose services are named `<prefix>/<topic>`, as node `<prefix>`.
+    /// Removes dead nodes' stale resources first.
+    pub fn new(prefix: &str) -> Result<Self, BusError> {
+        Self::with_node_name(prefix, &prefix.replace('/', "-"))
+    }
+
+    /// Like [`Bus::new`] with an explicit node name (e.g. `steerplant-epas`), which is what
+    /// `iox2 node list` shows.
+    pub fn with_node_name(prefix: &str, node_name: &str) -> Result<Self, BusError> {
+        if prefix.is_empty() {
+            return Err(BusError::InvalidName(prefix.into()));
+        }
+        static QUIET: std::sync::Once = std::sync::Once::new();
+        // iceoryx2 warns on stderr about the missing config file etc.; keep errors only unless
+        // the user asks for more with IOX2_LOG_LEVEL.
+        QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+        let cleanup = cleanup_dead_nodes()?;
+        let name = NodeName::new(node_name).map_err(|_| BusError::InvalidName(node_name.into()))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            // The runtime installs its own SIGINT/SIGTERM handlers (runtime::signal).
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(ice("creating node"))?;
+        Ok(Self {
+            node,
+            prefix: prefix.to_string(),
+            cleanup,
+        })
+    }
+
+    /// The service-name prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// What the stale-resource cleanup did when this handle was created.
+    pub fn cleanup_report(&self) -> CleanupReport {
+        self.cleanup
+    }
+
+    /// The full service name of a topic.
+    pub fn service_name<T: BusPayload>(&self) -> String {
+        format!("{}/{}", self.prefix, T::TOPIC)
+    }
+
+    fn service<T: BusPayload>(&self) -> Result<PortFactory<Svc, u64>, BusError> {
+        let full = self.service_name::<T>();
+        let name = ServiceName::new(&full).map_err(|_| BusError::InvalidName(full.clone()))?;
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            let open = self
+                .node
+                .service_builder(&name)
+                .blackboard_opener::<u64>()
+                .max_readers(MAX_READERS)
+                .max_nodes(MAX_NODES)
+                .open();
+            let retry = match open {
+                Ok(f) => return Ok(f),
+                Err(BlackboardOpenError::DoesNotExist) => {
+                    let created = self
+                        .node
+                        .service_builder(&name)
+                        .blackboard_creator::<u64>()
+                        .max_readers(MAX_READERS)
+                        .max_nodes(MAX_NODES)
+                        .add_slots::<T>()
+                        .create();
+                    match created {
+                        Ok(f) => return Ok(f),
+                        // Someone else won the race or is still creating: open again.
+                        Err(
+                            BlackboardCreateError::AlreadyExists
+                            | BlackboardCreateError::IsBeingCreatedByAnotherInstance
+                            | BlackboardCreateError::HangsInCreation,
+                        ) => format!("{full}: creation race"),
+                        Err(e) => return Err(ice("creating blackboard")(e)),
+                    }
+                }
+                Err(
+                    e @ (BlackboardOpenError::IsMarkedForDestruction
+                    | BlackboardOpenError::HangsInCreation
+                    | BlackboardOpenError::ServiceInCorruptedState
+                    | BlackboardOpenError::InsufficientPermissions),
+                ) => {
+                    // A previous owner is going away or died mid-creation.
+                    let _ = cleanup_dead_nodes();
+                    format!("{full}: {e:?}")
+                }
+                Err(e) => return Err(ice("opening blackboard")(e)),
+            };
+            if Instant::now() > deadline {
+                return Err(BusError::Iceoryx {
+                    what: "opening blackboard".into(),
+                    detail: retry,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// The writer of topic `T` (one per topic on the whole bus). Retries briefly while a dead
+    /// writer's port is being cleaned up.
+    pub fn writer<T: BusPayload>(&self) -> Result<BusWriter<T>, BusError> {
+        let service = self.service::<T>()?;
+        let deadline = Instant::now() + Duration::from_secs(1);
+        let writer = loop {
+            match service.writer_builder().create() {
+                Ok(w) => break w,
+                Err(e) => {
+                    if Instant::now() > deadline {
+                        return Err(ice("creating writer (is another writer alive?)")(e));
+                    }
+                    let _ = cleanup_dead_nodes();
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        };
+        let mut slot = None;
+        for key in 0..WRITER_SLOTS {
+            match writer.entry::<T>(&key) {
+                Ok(e) => {
+                    slot = Some((key, e));
+                    break;
+                }
+                // Held by a live writer (impossible: we hold the only writer port) or left
+                // taken by a writer that was killed: try the next slot.
+                Err(EntryHandleMutError::HandleAlreadyExists) => continue,
+                Err(e) => return Err(ice("writer entry")(e)),
+            }
+        }
+        let Some((slot, entry)) = slot else {
+            return Err(BusError::Iceoryx {
+                what: format!("writing {}", self.service_name::<T>()),
+                detail: format!(
+                    "all {WRITER_SLOTS} writer slots were left taken by killed writers; stop \
+                     every role attached to this bus so the service is re-created"
+                ),
+            });
+        };
+        // Continue the sequence of a previous writer (a restarted role) so readers see strictly
+        // increasing sequence numbers.
+        let seq = {
+            let reader = service.reader_builder().create().map_err(ice("reader"))?;
+            let mut max = 0;
+            for key in 0..WRITER_SLOTS {
+                let h = reader.entry::<T>(&key).map_err(ice("reader entry"))?;
+                max = max.max(h.get().seq());
+            }
+            max
+        };
+        Ok(BusWriter {
+            entry,
+            _writer: writer,
+            _service: service,
+            seq,
+            slot,
+        })
+    }
+
+    /// A reader of topic `T`.
+    pub fn reader<T: BusPayload>(&self) -> Result<BusReader<T>, BusError> {
+        let service = self.service::<T>()?;
+        let reader = service
+            .reader_builder()
+            .create()
+            .map_err(ice("creating reader"))?;
+        let entries = (0..WRITER_SLOTS)
+            .map(|k| reader.entry::<T>(&k).map_err(ice("reader entry")))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(BusReader {
+            entries,
+            _reader: reader,
+            _service: service,
+            last_seq: 0,
+            held: None,
+            ahead: None,
+        })
+    }
+}
+
+/// Writes topic `T`. Fields drop in declaration order: the entry before its writer and service.
+pub struct BusWriter<T: BusPayload> {
+    entry: EntryHandleMut<Svc, u64, T>,
+    _writer: Writer<Svc, u64>,
+    _service: PortFactory<Svc, u64>,
+    seq: u64,
+    slot: u64,
+}
+
+impl<T: BusPayload> BusWriter<T> {
+    /// Publishes `value` (its `step` as given), stamping the next sequence number. Never
+    /// allocates, never blocks. Returns the sequence number.
+    #[inline]
+    pub fn publish(&mut self, mut value: T) -> u64 {
+        self.seq += 1;
+        value.set_seq(self.seq);
+        self.entry.update_with_copy(value);
+        self.seq
+    }
+    /// The sequence number of the last publication.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+    /// The writer slot (blackboard key) this writer holds; > 0 after a killed writer.
+    pub fn slot(&self) -> u64 {
+        self.slot
+    }
+}
+
+/// Reads topic `T`.
+pub struct BusReader<T: BusPayload> {
+    entries: Vec<EntryHandle<Svc, u64, T>>,
+    _reader: Reader<Svc, u64>,
+    _service: PortFactory<Svc, u64>,
+    last_seq: u64,
+    held: Option<T>,
+    ahead: Option<T>,
+}
+
+impl<T: BusPayload> BusReader<T> {
+    /// The newest value (the default with `seq == 0` when never written): the writer slot with
+    /// the highest sequence number. Never allocates.
+    #[inline]
+    pub fn read(&self) -> T {
+        let mut best = *self.entries[0].get();
+        for e in &self.entries[1..] {
+            let v = *e.get();
+            if v.seq() > best.seq() {
+                best = v;
+            }
+        }
+        best
+    }
+    /// The newest value if it was published since the last `read_new` (by sequence number).
+    #[inline]
+    pub fn read_new(&mut self) -> Option<T> {
+        let v = self.read();
+        if v.seq() != self.last_seq {
+            self.last_seq = v.seq();
+            Some(v)
+        } else {
+            None
+        }
+    }
+
+    /// Zero-order-hold sampling on the step grid: the newest value whose `step <= max_step`,
+    /// `None` until one has been seen. A value from a later step (the producer ran ahead while
+    /// this reader was late) is kept aside and used once `max_step` reaches it, so a late tick
+    /// uses the value the offline Jacobi run would use. Never allocates.
+    ///
+    /// Call it every tick; mixing it with [`read_new`](Self::read_new) on the same reader
+    /// shares the "seen" sequence number.
+    #[inline]
+    pub fn read_at(&mut self, max_step: u64) -> Option<T> {
+        if let Some(v) = self.read_new() {
+            if v.step() <= max_step {
+                self.held = Some(v);
+                self.ahead = None;
+            } else {
+                self.ahead = Some(v);
+            }
+        }
+        if let Some(a) = self.ahead {
+            if a.step() <= max_step {
+                self.held = Some(a);
+                self.ahead = None;
+            }
+        }
+        self.held
+    }
+}
+
+trait AddSlots {
+    fn add_slots<T: BusPayload>(self) -> Self;
+}
+
+impl AddSlots for iceoryx2::service::builder::blackboard::Creator<u64, Svc> {
+    fn add_slots<T: BusPayload>(mut self) -> Self {
+        for key in 0..WRITER_SLOTS {
+            self = self.add::<T>(key, T::default());
+        }
+        self
+    }
+}
