@@ -101,7 +101,13 @@ pub fn non_negative(prefix: &str, field: &str, value: f64) -> Result<(), ConfigE
 }
 
 /// Value must be finite and within `[lo, hi]`.
-pub fn in_range(prefix: &str, field: &str, value: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+pub fn in_range(
+    prefix: &str,
+    field: &str,
+    value: f64,
+    lo: f64,
+    hi: f64,
+) -> Result<(), ConfigError> {
     finite(prefix, field, value)?;
     if (lo..=hi).contains(&value) {
         Ok(())
@@ -127,7 +133,13 @@ pub fn require(
     if condition {
         Ok(())
     } else {
-        Err(invalid(prefix, field, value, "violates a rule", rule.to_string()))
+        Err(invalid(
+            prefix,
+            field,
+            value,
+            "violates a rule",
+            rule.to_string(),
+        ))
     }
 }
 
@@ -194,7 +206,9 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), C
 fn parse_value(raw: &str) -> toml::Value {
     let wrapped = format!("v = {raw}");
     match wrapped.parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or(toml::Value::String(raw.to_string())),
         Err(_) => toml::Value::String(raw.to_string()),
     }
 }

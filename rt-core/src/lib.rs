@@ -8,6 +8,7 @@
 pub mod chassis;
 pub mod config;
 pub mod epas;
+pub mod rig;
 pub mod runtime;
 pub mod scenario;
 pub mod solver;

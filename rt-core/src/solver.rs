@@ -55,3 +55,105 @@ mod tests {
         assert!((12.0..20.0).contains(&ratio), "convergence ratio {ratio}");
     }
 }
+
+/// Solves `a x = b` in place by Gaussian elimination with partial pivoting (fixed size, no
+/// allocation, no panic). On return `b` holds `x`. Returns `false` (and leaves `b` partly
+/// transformed) if a pivot is zero or not finite, so callers can fall back.
+#[inline]
+pub fn solve_in_place<const N: usize>(
+    a: &mut nalgebra::SMatrix<f64, N, N>,
+    b: &mut SVector<f64, N>,
+) -> bool {
+    for col in 0..N {
+        let mut piv = col;
+        let mut best = a[(col, col)].abs();
+        for row in col + 1..N {
+            let v = a[(row, col)].abs();
+            if v > best {
+                best = v;
+                piv = row;
+            }
+        }
+        if !(best > 0.0 && best.is_finite()) {
+            return false;
+        }
+        if piv != col {
+            a.swap_rows(piv, col);
+            b.swap_rows(piv, col);
+        }
+        let inv = 1.0 / a[(col, col)];
+        for row in col + 1..N {
+            let factor = a[(row, col)] * inv;
+            if factor != 0.0 {
+                for k in col + 1..N {
+                    a[(row, k)] -= factor * a[(col, k)];
+                }
+                b[row] -= factor * b[col];
+            }
+        }
+    }
+    for col in (0..N).rev() {
+        let mut s = b[col];
+        for k in col + 1..N {
+            s -= a[(col, k)] * b[k];
+        }
+        b[col] = s / a[(col, col)];
+    }
+    true
+}
+
+/// One linearly implicit (Rosenbrock-type) step with per-component implicitness `theta`:
+/// `(I - h diag(theta) J) dx = h f(x)`, `x+ = x + dx`. With `theta = 1/2` everywhere this is
+/// the trapezoidal rule for linear systems (A-stable, preserves quadratic invariants); with
+/// `theta = 1` on a component it is linearised backward Euler there (L-stable).
+/// Falls back to explicit Euler if the matrix is singular (never for h small enough).
+#[inline]
+pub fn linearly_implicit_step<const N: usize>(
+    x: &SVector<f64, N>,
+    f: &SVector<f64, N>,
+    jac: &nalgebra::SMatrix<f64, N, N>,
+    theta: &SVector<f64, N>,
+    h: f64,
+) -> SVector<f64, N> {
+    let mut a = nalgebra::SMatrix::<f64, N, N>::identity();
+    for r in 0..N {
+        let s = h * theta[r];
+        for c in 0..N {
+            a[(r, c)] -= s * jac[(r, c)];
+        }
+    }
+    let mut dx = f * h;
+    let explicit = dx;
+    if solve_in_place(&mut a, &mut dx) {
+        x + dx
+    } else {
+        x + explicit
+    }
+}
+
+#[cfg(test)]
+mod implicit_tests {
+    use super::*;
+    use nalgebra::{Matrix2, Vector2};
+
+    #[test]
+    fn solve_in_place_matches_inverse() {
+        let mut a = Matrix2::new(0.0, 2.0, 3.0, 1.0);
+        let mut b = Vector2::new(4.0, 5.0);
+        assert!(solve_in_place(&mut a, &mut b));
+        // 2 y = 4, 3 x + y = 5 -> x = 1, y = 2
+        assert!((b[0] - 1.0).abs() < 1e-14 && (b[1] - 2.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn trapezoidal_preserves_oscillator_energy() {
+        let jac = Matrix2::new(0.0, 1.0, -1.0, 0.0);
+        let theta = Vector2::new(0.5, 0.5);
+        let mut x = Vector2::new(1.0, 0.0);
+        for _ in 0..10_000 {
+            let f = jac * x;
+            x = linearly_implicit_step(&x, &f, &jac, &theta, 0.3);
+        }
+        assert!((x.norm_squared() - 1.0).abs() < 1e-10);
+    }
+}
