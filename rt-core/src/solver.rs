@@ -157,3 +157,130 @@ mod implicit_tests {
         assert!((x.norm_squared() - 1.0).abs() < 1e-10);
     }
 }
+
+/// LU factorisation with partial pivoting of a fixed-size matrix (no allocation, no panic).
+#[derive(Clone, Copy, Debug)]
+pub struct Lu<const N: usize> {
+    lu: nalgebra::SMatrix<f64, N, N>,
+    perm: [usize; N],
+}
+
+impl<const N: usize> Lu<N> {
+    /// Factors `a`; `None` if a pivot is zero or not finite.
+    #[inline]
+    pub fn new(mut a: nalgebra::SMatrix<f64, N, N>) -> Option<Self> {
+        let mut perm = [0usize; N];
+        for (i, p) in perm.iter_mut().enumerate() {
+            *p = i;
+        }
+        for col in 0..N {
+            let mut piv = col;
+            let mut best = a[(col, col)].abs();
+            for row in col + 1..N {
+                let v = a[(row, col)].abs();
+                if v > best {
+                    best = v;
+                    piv = row;
+                }
+            }
+            if !(best > 0.0 && best.is_finite()) {
+                return None;
+            }
+            if piv != col {
+                a.swap_rows(piv, col);
+                perm.swap(piv, col);
+            }
+            let inv = 1.0 / a[(col, col)];
+            for row in col + 1..N {
+                let factor = a[(row, col)] * inv;
+                a[(row, col)] = factor;
+                if factor != 0.0 {
+                    for k in col + 1..N {
+                        a[(row, k)] -= factor * a[(col, k)];
+                    }
+                }
+            }
+        }
+        Some(Self { lu: a, perm })
+    }
+
+    /// Solves `a x = b`.
+    #[inline]
+    pub fn solve(&self, b: &SVector<f64, N>) -> SVector<f64, N> {
+        let mut y = SVector::<f64, N>::zeros();
+        for i in 0..N {
+            let mut s = b[self.perm[i]];
+            for k in 0..i {
+                s -= self.lu[(i, k)] * y[k];
+            }
+            y[i] = s;
+        }
+        for i in (0..N).rev() {
+            let mut s = y[i];
+            for k in i + 1..N {
+                s -= self.lu[(i, k)] * y[k];
+            }
+            y[i] = s / self.lu[(i, i)];
+        }
+        y
+    }
+}
+
+/// One linearly implicit TR-BDF2 step (Bank et al. 1985; gamma = 2 - sqrt 2) of
+/// `dx/dt = f(x)` over `h`, with the Jacobian `jac` at `x`:
+/// a linearised trapezoidal stage to `t + gamma h`, then one Newton step of BDF2 to `t + h`.
+/// Both stages share one LU of `I - (gamma/2) h J`. Second order, L-stable (stiff modes are
+/// damped, not rung), and for oscillatory modes with `|h omega| << 1` nearly
+/// energy-preserving (`1 - |R(i y)|^2 = 0.0074 y^4`). Needs two evaluations of `f`.
+/// Falls back to explicit Euler if the matrix is singular.
+#[inline]
+pub fn trbdf2_step<const N: usize, F>(
+    x: &SVector<f64, N>,
+    f0: &SVector<f64, N>,
+    jac: &nalgebra::SMatrix<f64, N, N>,
+    h: f64,
+    mut f: F,
+) -> SVector<f64, N>
+where
+    F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+{
+    let gamma = 2.0 - std::f64::consts::SQRT_2;
+    let w = 0.5 * gamma * h; // = (1 - gamma)/(2 - gamma) h as well
+    let a = nalgebra::SMatrix::<f64, N, N>::identity() - jac * w;
+    let Some(lu) = Lu::new(a) else {
+        return x + f0 * h;
+    };
+    let xg = x + lu.solve(&(f0 * (gamma * h)));
+    let fg = f(&xg);
+    let c = 1.0 / (gamma * (2.0 - gamma));
+    let b = xg * c - x * ((1.0 - gamma) * (1.0 - gamma) * c);
+    xg + lu.solve(&(b - xg + fg * w))
+}
+
+#[cfg(test)]
+mod trbdf2_tests {
+    use super::*;
+    use nalgebra::{Matrix2, Vector2};
+
+    #[test]
+    fn trbdf2_is_second_order_and_l_stable() {
+        // x'' = -x: error ratio ~4 when halving h
+        let jac = Matrix2::new(0.0, 1.0, -1.0, 0.0);
+        let run = |n: usize| {
+            let h = 1.0 / n as f64;
+            let mut x = Vector2::new(1.0, 0.0);
+            for _ in 0..n {
+                let f0 = jac * x;
+                x = trbdf2_step(&x, &f0, &jac, h, |y| jac * y);
+            }
+            (x[0] - 1.0_f64.cos()).abs()
+        };
+        let ratio = run(50) / run(100);
+        assert!((3.5..4.5).contains(&ratio), "{ratio}");
+        // very stiff decay: one step nearly kills it
+        let j = Matrix2::new(-1e6, 0.0, 0.0, -1e6);
+        let x = Vector2::new(1.0, 1.0);
+        let x1 = trbdf2_step(&x, &(j * x), &j, 1e-3, |y| j * y);
+        assert!(x1.amax() < 1e-2, "{x1}");
+    }
+}

@@ -17,12 +17,18 @@
 //! The belt mode (rack, 30 kg, against the motor reflected to the rack, J_m N^2 ~ 2300 kg) sits
 //! at a few hundred Hz, 10x stiffer at about 1 kHz; the rack bristles add sigma1/m ~ 7000 1/s
 //! in stick and sigma0|v|/g up to 1e6 1/s in fast sliding. An explicit method would need
-//! microsecond steps. `step` therefore uses a fixed number of linearly implicit sub-steps
-//! ([`crate::solver::linearly_implicit_step`]) with the analytic Jacobian:
-//! - mechanical rows: theta = 1/2 (trapezoidal for the linear part: A-stable, second order, and
-//!   energy-preserving for the conservative linear system, which the energy test checks);
-//! - bristle rows: theta = 1 (linearised backward Euler, L-stable): the stable-for-any-v update
-//!   `z+ = (z + h v)/(1 + h lambda)` of design.md, coupled implicitly to the velocity.
+//! microsecond steps. `step` therefore uses a fixed number of linearly implicit TR-BDF2
+//! sub-steps ([`crate::solver::trbdf2_step`]) with the analytic Jacobian (one 8x8 LU, two
+//! evaluations of the derivatives per sub-step):
+//! - L-stable: the stiff modes (belt, rack bristles in stick, bristle relaxation in sliding)
+//!   are damped rather than rung. A first version used the trapezoidal rule on the mechanics
+//!   (theta = 1/2, energy-exact) with backward Euler on the bristles; the stiff rack mode
+//!   (sigma1 / m_rack ~ 6000 1/s) then alternated in sign from step to step, and through the
+//!   |v| kink of eq 6 this grew into a blow-up in stick-slip at 1 ms.
+//! - Second order; for the slow oscillatory modes (torsion bar ~60 rad/s: h omega = 0.06) its
+//!   numerical dissipation is 0.0074 (h omega)^4 per step, i.e. < 0.1 % of energy in 10 s.
+//! - The bristle rows get the same L-stable treatment: with v frozen, z' = v - lambda z is
+//!   stable for any lambda h, as design.md asks.
 //!
 //! The discrete bristle state is kept in the LuGre invariant set |z| <= Fs/sigma0.
 //! Accuracy against a 1 us RK4 reference is measured in `tests/epas_accuracy.rs`.
@@ -237,22 +243,19 @@ impl EpasMechanics {
         j
     }
 
-    /// Implicitness per state row: 1/2 for the mechanics, 1 for the bristles (module doc).
-    const THETA: [f64; EPAS_STATES] = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 1.0, 1.0];
-
-    /// Advances the state over `dt` with `substeps` linearly implicit sub-steps.
-    /// Non-finite or non-positive `dt` leaves the state unchanged.
+    /// Advances the state over `dt` with `substeps` linearly implicit TR-BDF2 sub-steps
+    /// (module doc). Non-finite or non-positive `dt` leaves the state unchanged.
     pub fn step(&mut self, input: &EpasInput, dt: f64) -> EpasOutput {
         self.last_input = *input;
         if dt.is_finite() && dt > 0.0 {
             let h = dt / self.c.substeps as f64;
-            let theta = EpasVector::from_column_slice(&Self::THETA);
             for _ in 0..self.c.substeps {
                 let f = self.forces(&self.x);
                 let rates = self.rates(&self.x, input, &f);
                 let jac = self.jacobian_of(&f);
-                let mut next =
-                    crate::solver::linearly_implicit_step(&self.x, &rates, &jac, &theta, h);
+                let mut next = crate::solver::trbdf2_step(&self.x, &rates, &jac, h, |x| {
+                    self.derivatives(x, input)
+                });
                 next[IDX_Z_COLUMN] = self.c.col.clamp_z(next[IDX_Z_COLUMN]);
                 next[IDX_Z_RACK] = self.c.rack.clamp_z(next[IDX_Z_RACK]);
                 if next.iter().all(|v| v.is_finite()) {
