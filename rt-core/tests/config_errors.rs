@@ -1,0 +1,104 @@
+//! Configuration errors of the [epas] and [controller] sections: one test per kind of bad
+//! value, each checking that the message names the full key.
+
+use rt_core::config::{load, ConfigError, PlantConfig};
+
+fn error_of(overrides: &[&str]) -> ConfigError {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    load::<PlantConfig>(None, &o).expect_err("must be rejected")
+}
+
+fn message(overrides: &[&str]) -> String {
+    error_of(overrides).to_string()
+}
+
+#[test]
+fn embedded_default_is_valid_and_consistent() {
+    let cfg = PlantConfig::embedded_default();
+    // the controller's calibration matches the mechanics it drives
+    let ratio = cfg.epas.motor_per_pinion();
+    assert!((cfg.controller.motor_per_pinion - ratio).abs() < 1e-4 * ratio);
+    assert_eq!(
+        cfg.controller.torsion_bar_stiffness,
+        cfg.epas.column.torsion_bar_stiffness
+    );
+    // 12-15 kN rack force capacity: motor limit through belt and screw
+    let capacity = cfg.controller.motor_torque_limit * cfg.epas.belt.motor_rad_per_rack_m();
+    assert!((12e3..=15e3).contains(&capacity), "capacity {capacity} N");
+}
+
+#[test]
+fn negative_value_names_the_key() {
+    let m = message(&["epas.rack.mass=-30"]);
+    assert!(m.contains("epas.rack.mass"), "{m}");
+    assert!(m.contains("> 0"), "{m}");
+    let m = message(&["controller.damping.gain=-0.1"]);
+    assert!(m.contains("controller.damping.gain"), "{m}");
+}
+
+#[test]
+fn non_finite_value_names_the_key() {
+    let m = message(&["epas.column.torsion_bar_stiffness=nan"]);
+    assert!(m.contains("epas.column.torsion_bar_stiffness"), "{m}");
+    assert!(m.contains("finite"), "{m}");
+    let m = message(&["epas.rack_friction.sigma0=inf"]);
+    assert!(m.contains("epas.rack_friction.sigma0"), "{m}");
+}
+
+#[test]
+fn out_of_range_value_names_the_key_and_range() {
+    let m = message(&["epas.rack.pinion_radius=0.5"]);
+    assert!(m.contains("epas.rack.pinion_radius"), "{m}");
+    assert!(m.contains("0.001 ..= 0.05"), "{m}");
+    let m = message(&["epas.integration.substeps=0"]);
+    assert!(m.contains("epas.integration.substeps"), "{m}");
+    let m = message(&["controller.electrics_time_constant=1.0"]);
+    assert!(m.contains("controller.electrics_time_constant"), "{m}");
+}
+
+#[test]
+fn violated_rule_names_the_key() {
+    // static friction below Coulomb friction
+    let m = message(&["epas.column_friction.static_level=0.1"]);
+    assert!(m.contains("epas.column_friction.static_level"), "{m}");
+    assert!(m.contains("epas.column_friction.coulomb"), "{m}");
+    // assist table not monotone along the torque axis
+    let m = message(&["controller.assist.assist_nm=[[0,1,4,16,36,56,96,100],[0,0.6,2.4,9.6,21.6,33.6,57.6,60],[0,0.35,1.4,5.6,12.6,19.6,33.6,35],[0,0.2,0.8,3.2,7.2,11.2,19.2,20],[0,0.15,0.6,2.4,5.4,8.4,14.4,1]]"]);
+    assert!(m.contains("controller.assist.assist_nm[4][7]"), "{m}");
+    // table of the wrong shape
+    let m = message(&["controller.assist.speed_kmh=[0, 50]"]);
+    assert!(m.contains("controller.assist.assist_nm"), "{m}");
+}
+
+#[test]
+fn unknown_key_names_the_key() {
+    let text = rt_core::config::DEFAULT_TOML.replace(
+        "[epas.rack]\n",
+        "[epas.rack]\nrack_mass = 30.0\n",
+    );
+    let dir = std::env::temp_dir().join(format!("steerplant-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("unknown.toml");
+    std::fs::write(&path, text).unwrap();
+    let e = load::<PlantConfig>(Some(&path), &[]).expect_err("unknown key");
+    let m = e.to_string();
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(m.contains("rack_mass"), "{m}");
+    assert!(matches!(e, ConfigError::Parse { .. }), "{e:?}");
+}
+
+#[test]
+fn bad_set_override_names_the_key() {
+    let m = message(&["epas.rack.masss=30"]);
+    assert!(m.contains("epas.rack.masss"), "{m}");
+    let m = message(&["controller.assist.enabled=3"]);
+    assert!(m.contains("controller.assist.enabled"), "{m}");
+    let m = message(&["epas.rack.mass"]);
+    assert!(m.contains("key=value"), "{m}");
+}
+
+#[test]
+fn good_set_override_is_applied() {
+    let cfg: PlantConfig = load(None, &["epas.rack.mass=35".to_string()]).unwrap();
+    assert_eq!(cfg.epas.rack.mass, 35.0);
+}
