@@ -72,10 +72,8 @@ fn violated_rule_names_the_key() {
 
 #[test]
 fn unknown_key_names_the_key() {
-    let text = rt_core::config::DEFAULT_TOML.replace(
-        "[epas.rack]\n",
-        "[epas.rack]\nrack_mass = 30.0\n",
-    );
+    let text =
+        rt_core::config::DEFAULT_TOML.replace("[epas.rack]\n", "[epas.rack]\nrack_mass = 30.0\n");
     let dir = std::env::temp_dir().join(format!("steerplant-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("unknown.toml");

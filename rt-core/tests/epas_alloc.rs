@@ -47,5 +47,10 @@ fn ten_thousand_ticks_allocate_nothing() {
     }
     let after = ALLOCATIONS.load(Ordering::SeqCst);
     assert!(sink.is_finite());
-    assert_eq!(after - before, 0, "{} allocations in 10,000 ticks", after - before);
+    assert_eq!(
+        after - before,
+        0,
+        "{} allocations in 10,000 ticks",
+        after - before
+    );
 }
