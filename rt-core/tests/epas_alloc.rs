@@ -7,16 +7,27 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // Only the measuring thread counts: the test harness allocates on its own threads.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if COUNTING.with(|c| c.get()) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -32,6 +43,11 @@ fn ten_thousand_ticks_allocate_nothing() {
     let c = ControllerParams::default_config();
     let mut plant = EpasPlant::new(&p, &c);
     let mut sink = 0.0;
+    // the counter itself works (so a zero below means something)
+    COUNTING.with(|c| c.set(true));
+    let probe = ALLOCATIONS.load(Ordering::SeqCst);
+    drop(std::hint::black_box(vec![1u8; 16]));
+    assert_eq!(ALLOCATIONS.load(Ordering::SeqCst) - probe, 1);
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     for k in 0..10_000 {
         let t = k as f64 * 1e-3;
@@ -46,6 +62,7 @@ fn ten_thousand_ticks_allocate_nothing() {
         sink += plant.tick(&u, 1e-3).swa;
     }
     let after = ALLOCATIONS.load(Ordering::SeqCst);
+    COUNTING.with(|c| c.set(false));
     assert!(sink.is_finite());
     assert_eq!(
         after - before,
