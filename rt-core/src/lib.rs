@@ -9,6 +9,7 @@ pub mod bus;
 pub mod chassis;
 pub mod config;
 pub mod epas;
+pub mod rig;
 pub mod runtime;
 pub mod scenario;
 pub mod solver;
