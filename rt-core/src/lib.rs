@@ -8,6 +8,7 @@
 pub mod bus;
 pub mod chassis;
 pub mod config;
+pub mod cosim;
 pub mod epas;
 pub mod rig;
 pub mod runtime;

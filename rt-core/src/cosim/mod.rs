@@ -363,7 +363,7 @@ fn run_jacobi(
                 t: t + dt1,
                 steering_torque: driver.steering_torque,
                 epas: epas_out,
-                motor_torque: epas.plant.motor_torque(),
+                motor_torque: epas.plant.controller.terms().motor_torque,
                 tie_rod_force_seen: tie_rod_force,
                 rack_velocity_seen: chassis.rack_velocity_seen((j as f64 + 0.5) * dt1),
                 // The chassis value of the last completed macro step.
@@ -391,6 +391,14 @@ fn run_jacobi(
 /// Both models' states in one vector: `[EPAS | chassis]`.
 pub const MONO_STATES: usize = EPAS_STATES + CHASSIS_STATES;
 type MonoVector = SVector<f64, MONO_STATES>;
+
+/// Typical magnitude of each mono state in a manoeuvre, for the solver's absolute tolerance:
+/// EPAS `[swa rad, swa rate rad/s, motor rad, motor rad/s, rack m, rack m/s, bristles (column
+/// rad, rack m): presliding range]`, chassis `[vy m/s, yaw rate rad/s, rack m, 4 slip angles
+/// rad]`.
+const MONO_STATE_SCALES: [f64; MONO_STATES] = [
+    1.0, 10.0, 100.0, 1000.0, 0.01, 0.1, 1e-5, 1e-5, 1.0, 0.1, 0.01, 0.01, 0.01, 0.01, 0.01,
+];
 
 fn split(x: &MonoVector) -> (SVector<f64, EPAS_STATES>, SVector<f64, CHASSIS_STATES>) {
     (
@@ -451,14 +459,8 @@ fn run_mono(
     let record_dt = comm / records_per_comm as f64;
     let comm_steps = steps_of(scenario.duration_s, comm_us);
     let mut x = join(&plant.mechanics.state(), &chassis.state());
-    // Absolute tolerances: a fraction of each state's typical scale.
-    let atol = MonoVector::from_fn(|i, _| {
-        rtol * if i < EPAS_STATES {
-            plant.mechanics.state_scale(i)
-        } else {
-            chassis.state_scale(i - EPAS_STATES)
-        }
-    });
+    // Absolute tolerances: the relative tolerance times each state's typical magnitude.
+    let atol = MonoVector::from_fn(|i, _| rtol * MONO_STATE_SCALES[i]);
     let mut h = 1e-5;
     let mut samples = Vec::with_capacity(comm_steps * records_per_comm + 1);
     let mut diverged = false;
