@@ -1,1 +1,56 @@
-//! CAN codec and transports.
+//! CAN side of steerplant: the DBC-driven codec, transports (SocketCAN, loopback), the
+//! bridge state machine between frames and the plant, the simulator-side encoder, and
+//! candump record/replay.
+//!
+//! Independent of rt-core: the runtime maps its values into [`PlantOutputs`] and takes
+//! [`PlantInputs`] from [`Bridge::poll`].
+//!
+//! Typical plant loop (one EPAS tick):
+//! ```no_run
+//! use io_can::{Bridge, BridgeConfig, Database, Frame, PlantOutputs, Transport,
+//!              SocketCanTransport, RxFilter, monotonic_ns, MAX_OUTPUT_FRAMES};
+//! let db = Database::from_file("configs/steerplant.dbc").unwrap();
+//! let mut bridge = Bridge::new(&db, &BridgeConfig::default()).unwrap();
+//! let ids: Vec<(u32, bool)> = bridge.inbound_ids().into_iter().flatten().collect();
+//! let mut can = SocketCanTransport::open("vcan0", RxFilter::Exact(&ids)).unwrap();
+//! let mut out = [Frame::default(); MAX_OUTPUT_FRAMES];
+//! loop {
+//!     while let Ok(Some(rx)) = can.try_recv() {
+//!         bridge.on_frame(&rx.frame, rx.timestamp_ns);
+//!     }
+//!     let now = monotonic_ns();
+//!     let inputs = bridge.poll(now);
+//!     // ... step the plant with inputs.driver_torque_nm ...
+//!     let outputs = PlantOutputs::default();
+//!     let n = bridge.encode_outputs(&outputs, now, &mut out);
+//!     for f in &out[..n] {
+//!         if can.send(f).is_err() { bridge.note_tx_error(); }
+//!     }
+//! #   break;
+//! }
+//! ```
+
+pub mod bridge;
+pub mod candump;
+pub mod codec;
+pub mod e2e;
+pub mod frame;
+pub mod layout;
+pub mod sim;
+pub mod transport;
+
+pub use bridge::{
+    fault, worst_case_frame_bits, Bridge, BridgeConfig, BridgeError, BridgeStats, BusLoad,
+    InboundUpdate, PlantInputs, PlantOutputs, Reject, MAX_OUTPUT_FRAMES,
+};
+pub use candump::{CandumpError, CandumpReader, CandumpWriter, Direction, LogRecord, Replay};
+pub use codec::{ByteOrder, Database, DbcError, Decoded, MessageDesc, PackStatus, SignalDesc};
+pub use frame::{monotonic_ns, realtime_ns, Frame};
+pub use layout::{names, Layout};
+pub use sim::{DriverEncoder, PlantDecoder, PlantMessage};
+pub use transport::{
+    loopback_pair, LoopbackEnd, RxFilter, RxFrame, SocketCanTransport, Transport, TransportError,
+};
+
+/// The default DBC shipped in configs/, embedded for tests and tools.
+pub const DEFAULT_DBC: &str = include_str!("../../configs/steerplant.dbc");
