@@ -57,6 +57,10 @@ pub struct BridgeConfig {
     pub periods: Vec<(String, Duration)>,
     /// Refuse a configuration whose worst-case bus load exceeds this (default 0.8).
     pub max_bus_load: f64,
+    /// An output is sent at the first `encode_outputs` call at or after its due time minus
+    /// this slack (capped at half its period), so that a tick a little early does not skip a
+    /// frame. Default 0.5 ms: half the 1 kHz EPAS tick.
+    pub tx_slack: Duration,
 }
 
 impl Default for BridgeConfig {
@@ -69,6 +73,7 @@ impl Default for BridgeConfig {
             speed_timeout: Duration::from_millis(100),
             periods: Vec::new(),
             max_bus_load: 0.8,
+            tx_slack: Duration::from_micros(500),
         }
     }
 }
@@ -247,6 +252,7 @@ struct InState {
 #[derive(Clone, Copy, Debug, Default)]
 struct OutState {
     period_ns: u64,
+    slack_ns: u64,
     next_due_ns: Option<u64>,
     counter: u8,
 }
@@ -338,6 +344,7 @@ impl Bridge {
             };
             if let Some(i) = slot {
                 out[i].period_ns = ns(p);
+                out[i].slack_ns = ns(cfg.tx_slack).min(ns(p) / 2);
             }
         }
         let bus_load = BusLoad {
@@ -648,8 +655,8 @@ impl Bridge {
         let o = &self.out[i];
         match o.next_due_ns {
             None => true,
-            // Half a period of slack: a tick that comes a little early still sends.
-            Some(d) => now.saturating_add(o.period_ns / 2) >= d,
+            // A tick that comes a little early still sends.
+            Some(d) => now.saturating_add(o.slack_ns) >= d,
         }
     }
 
