@@ -16,7 +16,7 @@ export DEBIAN_FRONTEND=noninteractive
 
 apt-get update -q
 apt-get install -y -q --no-install-recommends \
-    qemu-system-x86 busybox-static can-utils cpio xz-utils zstd kmod ca-certificates
+    qemu-system-x86 busybox-static can-utils cpio xz-utils zstd kmod binutils ca-certificates
 
 pkg=$(apt-cache depends linux-image-amd64 | awk '$1 == "Depends:" && $2 ~ /^linux-image-[0-9]/ { print $2; exit }')
 if [ -z "$pkg" ]; then
