@@ -167,7 +167,10 @@ impl SignalDesc {
         Ok(s)
     }
 
-    /// An Intel signal, for tests and hand-built layouts.
+    /// An Intel signal with the raw field's range, for tests and hand-built layouts.
+    ///
+    /// # Panics
+    /// When the signal does not fit an 8-byte payload (use [`SignalDesc::new`] for a `Result`).
     pub fn intel(start_bit: u32, len: u32, signed: bool, factor: f64, offset: f64) -> SignalDesc {
         SignalDesc::new(
             start_bit,
