@@ -193,11 +193,12 @@ fn finite_on_extreme_finite_input() {
 }
 
 #[test]
-fn steering_ratio_16_with_the_13_8_mm_pinion_and_ackermann() {
+fn steering_ratio_16_with_the_configured_pinion_and_ackermann() {
     let c = Chassis::new(&params());
     let k = c.kinematics();
-    let ratio = k.overall_ratio(0.0138);
-    println!("overall steering ratio at 13.8 mm: {ratio:.4}");
+    let pinion = rt_core::config::PlantConfig::embedded_default().epas.rack.pinion_radius;
+    let ratio = k.overall_ratio(pinion);
+    println!("overall steering ratio at {pinion} m pinion radius: {ratio:.4}");
     assert!((ratio / 16.0 - 1.0).abs() < 0.005, "{ratio}");
     let (al, ar) = k.steering_arms(0.0);
     println!("effective steering arms at centre: {al:.4} / {ar:.4} m");
