@@ -196,7 +196,10 @@ fn finite_on_extreme_finite_input() {
 fn steering_ratio_16_with_the_configured_pinion_and_ackermann() {
     let c = Chassis::new(&params());
     let k = c.kinematics();
-    let pinion = rt_core::config::PlantConfig::embedded_default().epas.rack.pinion_radius;
+    let pinion = rt_core::config::PlantConfig::embedded_default()
+        .epas
+        .rack
+        .pinion_radius;
     let ratio = k.overall_ratio(pinion);
     println!("overall steering ratio at {pinion} m pinion radius: {ratio:.4}");
     assert!((ratio / 16.0 - 1.0).abs() < 0.005, "{ratio}");

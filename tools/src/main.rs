@@ -4,6 +4,8 @@
 //! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
 //! (`drive`), soak tests and latency reports.
 
+mod commands;
+mod csv;
 mod plot;
 mod spectral;
 
@@ -31,6 +33,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// One co-simulation case of one scenario, as a CSV time series.
+    Sim(commands::sim::SimArgs),
+    /// The paper's Table 2 study: errors, CPU times, transfer functions, plots.
+    Paper(commands::paper::PaperArgs),
+    /// The virtual steering rig (paper Figs 3, 4), controller off.
+    #[command(subcommand)]
+    Rig(commands::rig::RigTest),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -50,6 +59,9 @@ fn main() {
 
 fn dispatch(cli: &Cli) -> Result<()> {
     match &cli.command {
+        Command::Sim(args) => commands::sim::run(&load_config(cli)?, args),
+        Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
+        Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
         Command::Config => {
             let config = load_config(cli)?;
             print!(

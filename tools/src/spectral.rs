@@ -87,8 +87,8 @@ mod tests {
     #[test]
     fn recovers_a_first_order_lag_from_broadband_input() {
         // y' = (x - y)/tau, tau = 0.1 s, driven by a deterministic pseudo-random sequence.
-        let fs = 1000.0;
-        let tau = 0.1;
+        let fs: f64 = 1000.0;
+        let tau: f64 = 0.1;
         let n = 200_000;
         let mut state = 12345u64;
         let mut x = Vec::with_capacity(n);

@@ -96,3 +96,17 @@ pub struct ChassisOutput {
     /// Rack position, m.
     pub rack_position: f64,
 }
+
+/// Undamped yaw natural frequency of the linear single-track model at `speed` (m/s), Hz:
+/// wn^2 = Cf Cr L^2 / (m Iz u^2) + (Cr lr - Cf lf) / Iz, with the axle cornering stiffnesses
+/// taken from the tyre model's slope at zero slip (the chassis tests check the nonlinear model
+/// against this within 0.1 %).
+pub fn yaw_eigenfrequency(p: &ChassisParams, speed: f64) -> f64 {
+    let (cf, cr) = Chassis::new(p).linearised_single_track(speed);
+    let (lf, lr) = (p.cg_to_front_axle, p.cg_to_rear_axle);
+    let l = lf + lr;
+    let u = speed.max(0.1);
+    let wn2 =
+        cf * cr * l * l / (p.mass * p.yaw_inertia * u * u) + (cr * lr - cf * lf) / p.yaw_inertia;
+    wn2.max(0.0).sqrt() / (2.0 * std::f64::consts::PI)
+}

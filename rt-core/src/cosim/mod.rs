@@ -171,7 +171,10 @@ impl Trace {
 }
 
 /// The state signals the paper's error analysis uses (Fig. 9/10).
-pub const STUDY_SIGNALS: [(&str, fn(&Sample) -> f64); 4] = [
+/// Picks one signal out of a sample.
+pub type SignalPick = fn(&Sample) -> f64;
+
+pub const STUDY_SIGNALS: [(&str, SignalPick); 4] = [
     ("swa", |s| s.epas.swa),
     ("rack_speed", |s| s.epas.rack_velocity),
     ("yaw_rate", |s| s.chassis.yaw_rate),
@@ -302,7 +305,9 @@ impl EpasStepper {
     /// tie-rod force the tick used.
     pub fn tick(&mut self, tick_in_macro: usize, driver: &DriverSample) -> (EpasOutput, f64) {
         let tie_rod_force = self.tie_rod_force.predict(tick_in_macro as f64 * self.dt);
-        let out = self.plant.tick(&plant_input(driver, tie_rod_force), self.dt);
+        let out = self
+            .plant
+            .tick(&plant_input(driver, tie_rod_force), self.dt);
         self.macro_energy += tie_rod_force * out.rack_velocity * self.dt;
         self.last_output = out;
         (out, tie_rod_force)
@@ -322,7 +327,7 @@ fn run_jacobi(
     coupling: Coupling,
 ) -> Trace {
     assert!(
-        dt1_us == RECORD_US && dt2_us % dt1_us == 0,
+        dt1_us == RECORD_US && dt2_us.is_multiple_of(dt1_us),
         "Jacobi runs need dt1 = 1 ms and dt2 a multiple of it"
     );
     let dt1 = dt1_us as f64 * 1e-6;
@@ -497,7 +502,12 @@ fn run_mono(
         let t = k as f64 * comm;
         let driver = scenario.sample(t);
         // The controller samples the measured state at the communication instant.
-        let (e_now, c_now) = outputs(&x, driver.steering_torque, motor_torque, driver.vehicle_speed);
+        let (e_now, c_now) = outputs(
+            &x,
+            driver.steering_torque,
+            motor_torque,
+            driver.vehicle_speed,
+        );
         motor_torque = plant.controller.step(
             &ControllerInput {
                 vehicle_speed: driver.vehicle_speed,
@@ -521,7 +531,12 @@ fn run_mono(
                 )
             };
             x = solver::dopri5(&x, record_dt, &mut h, rtol, &atol, f).0;
-            let (e, c) = outputs(&x, driver.steering_torque, motor_torque, driver.vehicle_speed);
+            let (e, c) = outputs(
+                &x,
+                driver.steering_torque,
+                motor_torque,
+                driver.vehicle_speed,
+            );
             samples.push(Sample {
                 t: t + (r + 1) as f64 * record_dt,
                 steering_torque: driver.steering_torque,

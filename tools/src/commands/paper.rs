@@ -7,7 +7,9 @@ use crate::plot::{Chart, Series};
 use crate::spectral::{h1_estimate, FrequencyResponse};
 use anyhow::{anyhow, Context, Result};
 use rt_core::config::PlantConfig;
-use rt_core::cosim::{self, metrics::nrmse, Case, Coupling, Sample, Trace, STUDY_SIGNALS, TABLE2, TRUTH};
+use rt_core::cosim::{
+    self, metrics::nrmse, Case, Coupling, SignalPick, Trace, STUDY_SIGNALS, TABLE2, TRUTH,
+};
 use rt_core::scenario::Scenario;
 use serde_json::{json, Value};
 use std::fmt::Write as _;
@@ -28,11 +30,34 @@ pub struct PaperArgs {
 }
 
 /// The transfer functions of the paper's Fig. 11: (name, input, output).
-const TRANSFER_FUNCTIONS: [(&str, &str, fn(&Sample) -> f64, fn(&Sample) -> f64); 4] = [
-    ("swt_to_swa", "SWA / SWT (rad/Nm)", |s| s.steering_torque, |s| s.epas.swa),
-    ("swt_to_rack_speed", "Vrack / SWT (m/s/Nm)", |s| s.steering_torque, |s| s.epas.rack_velocity),
-    ("rack_speed_to_vy", "Vy / Vrack (-)", |s| s.epas.rack_velocity, |s| s.chassis.lateral_velocity),
-    ("rack_speed_to_yaw_rate", "yaw rate / Vrack (rad/m)", |s| s.epas.rack_velocity, |s| s.chassis.yaw_rate),
+/// (name, axis label, input, output).
+type TransferFunction = (&'static str, &'static str, SignalPick, SignalPick);
+
+const TRANSFER_FUNCTIONS: [TransferFunction; 4] = [
+    (
+        "swt_to_swa",
+        "SWA / SWT (rad/Nm)",
+        |s| s.steering_torque,
+        |s| s.epas.swa,
+    ),
+    (
+        "swt_to_rack_speed",
+        "Vrack / SWT (m/s/Nm)",
+        |s| s.steering_torque,
+        |s| s.epas.rack_velocity,
+    ),
+    (
+        "rack_speed_to_vy",
+        "Vy / Vrack (-)",
+        |s| s.epas.rack_velocity,
+        |s| s.chassis.lateral_velocity,
+    ),
+    (
+        "rack_speed_to_yaw_rate",
+        "yaw rate / Vrack (rad/m)",
+        |s| s.epas.rack_velocity,
+        |s| s.chassis.yaw_rate,
+    ),
 ];
 
 /// One case's results.
@@ -107,7 +132,12 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
             let responses = TRANSFER_FUNCTIONS
                 .iter()
                 .map(|(_, _, input, output)| {
-                    h1_estimate(&chirp_trace.signal(input), &chirp_trace.signal(output), sample_rate, 32768)
+                    h1_estimate(
+                        &chirp_trace.signal(input),
+                        &chirp_trace.signal(output),
+                        sample_rate,
+                        32768,
+                    )
                 })
                 .collect();
             let mut unstable_on = Vec::new();
@@ -120,8 +150,15 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
             if cosim::run(config, &step, &case).diverged {
                 unstable_on.push("step");
             }
-            let suffix = if is_mono { String::new() } else { format!("-{}", coupling.name()) };
-            write_trace(&args.out.join(format!("sine-{}{}.csv", case.name, suffix)), &trace)?;
+            let suffix = if is_mono {
+                String::new()
+            } else {
+                format!("-{}", coupling.name())
+            };
+            write_trace(
+                &args.out.join(format!("sine-{}{}.csv", case.name, suffix)),
+                &trace,
+            )?;
             results.push(CaseResult {
                 case,
                 coupling: (!is_mono).then_some(*coupling),
@@ -217,8 +254,14 @@ fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> Str
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in results {
-        let n = |name: &str| r.nrmse.iter().find(|(k, _)| *k == name).map_or(f64::NAN, |(_, v)| *v);
-        let dev = deviation_at(results, r, 0, yaw_hz).map_or("-".into(), |d| format!("{:+.2} %", d * 100.0));
+        let n = |name: &str| {
+            r.nrmse
+                .iter()
+                .find(|(k, _)| *k == name)
+                .map_or(f64::NAN, |(_, v)| *v)
+        };
+        let dev = deviation_at(results, r, 0, yaw_hz)
+            .map_or("-".into(), |d| format!("{:+.2} %", d * 100.0));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {:.2} | {:.0} | {:.3} % | {:.3} % | {:.3} % | {:.3} % | {} | {:.3} | {} |",
@@ -248,23 +291,37 @@ fn shape_verdict(results: &[CaseResult]) -> String {
         .iter()
         .filter(|r| r.coupling.is_none_or(|c| c == Coupling::ZeroOrderHold))
         .collect();
-    let mean_err = |r: &CaseResult| r.nrmse.iter().map(|(_, v)| v).sum::<f64>() / r.nrmse.len() as f64;
+    let mean_err =
+        |r: &CaseResult| r.nrmse.iter().map(|(_, v)| v).sum::<f64>() / r.nrmse.len() as f64;
     let cs: Vec<&&CaseResult> = zoh.iter().filter(|r| r.case.dt2_ms().is_some()).collect();
     let grows = cs.windows(2).all(|w| mean_err(w[1]) >= mean_err(w[0]));
     let _ = writeln!(
         md,
         "- Error grows with dt2 (zero-order hold, mean NRMSE of the four states): **{}** ({}).",
         if grows { "yes" } else { "no" },
-        cs.iter().map(|r| format!("{} {:.3} %", r.case.name, mean_err(r) * 100.0)).collect::<Vec<_>>().join(", ")
+        cs.iter()
+            .map(|r| format!("{} {:.3} %", r.case.name, mean_err(r) * 100.0))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     if let Some(ref2) = zoh.iter().find(|r| r.case.name == "Ref-2") {
         let worst = zoh.iter().all(|r| mean_err(r) <= mean_err(ref2));
-        let _ = writeln!(md, "- Ref-2 is the worst case: **{}** (mean NRMSE {:.3} %).", if worst { "yes" } else { "no" }, mean_err(ref2) * 100.0);
+        let _ = writeln!(
+            md,
+            "- Ref-2 is the worst case: **{}** (mean NRMSE {:.3} %).",
+            if worst { "yes" } else { "no" },
+            mean_err(ref2) * 100.0
+        );
     }
     md
 }
 
-fn write_plots(out: &Path, truth: &Trace, results: &[CaseResult], couplings: &[Coupling]) -> Result<()> {
+fn write_plots(
+    out: &Path,
+    truth: &Trace,
+    results: &[CaseResult],
+    couplings: &[Coupling],
+) -> Result<()> {
     let save = |name: &str, chart: Chart| -> Result<()> {
         std::fs::write(out.join(name), chart.to_svg()).with_context(|| format!("writing {name}"))
     };
@@ -275,27 +332,68 @@ fn write_plots(out: &Path, truth: &Trace, results: &[CaseResult], couplings: &[C
             .filter(|r| r.coupling.is_none_or(|c| c == *coupling))
             .collect();
         for (name, pick) in STUDY_SIGNALS {
-            let mut chart = Chart::new(&format!("{name} ({} coupling)", coupling.name()), "time (s)", name);
-            chart = chart.with(Series::new("truth", truth.samples.iter().map(|s| (s.t, pick(s))).collect()));
+            let mut chart = Chart::new(
+                &format!("{name} ({} coupling)", coupling.name()),
+                "time (s)",
+                name,
+            );
+            chart = chart.with(Series::new(
+                "truth",
+                truth.samples.iter().map(|s| (s.t, pick(s))).collect(),
+            ));
             for r in &of_coupling {
-                chart = chart.with(Series::new(label(r), r.sine.samples.iter().map(|s| (s.t, pick(s))).collect()));
+                chart = chart.with(Series::new(
+                    label(r),
+                    r.sine.samples.iter().map(|s| (s.t, pick(s))).collect(),
+                ));
             }
             save(&format!("fig9-{name}-{}.svg", coupling.name()), chart)?;
         }
         // Fig. 10: NRMSE per case and state.
-        let ticks: Vec<(f64, String)> = of_coupling.iter().enumerate().map(|(i, r)| (i as f64, r.case.name.to_string())).collect();
-        let mut chart = Chart::new(&format!("relative global error, eq. 9 ({} coupling)", coupling.name()), "case", "NRMSE").log_y();
+        let ticks: Vec<(f64, String)> = of_coupling
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (i as f64, r.case.name.to_string()))
+            .collect();
+        let mut chart = Chart::new(
+            &format!(
+                "relative global error, eq. 9 ({} coupling)",
+                coupling.name()
+            ),
+            "case",
+            "NRMSE",
+        )
+        .log_y();
         chart.x_ticks = Some(ticks);
         for (k, (name, _)) in STUDY_SIGNALS.iter().enumerate() {
-            chart = chart.with(Series::new(*name, of_coupling.iter().enumerate().map(|(i, r)| (i as f64, r.nrmse[k].1)).collect()));
+            chart = chart.with(Series::new(
+                *name,
+                of_coupling
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| (i as f64, r.nrmse[k].1))
+                    .collect(),
+            ));
         }
         save(&format!("fig10-nrmse-{}.svg", coupling.name()), chart)?;
         // Fig. 11: transfer-function magnitudes, all cases overlaid.
         for (t, (name, axis, ..)) in TRANSFER_FUNCTIONS.iter().enumerate() {
-            let mut chart = Chart::new(&format!("{name} ({} coupling)", coupling.name()), "frequency (Hz)", axis).log_x().log_y();
+            let mut chart = Chart::new(
+                &format!("{name} ({} coupling)", coupling.name()),
+                "frequency (Hz)",
+                axis,
+            )
+            .log_x()
+            .log_y();
             for r in &of_coupling {
                 let fr = &r.responses[t];
-                let pts = fr.frequency_hz.iter().zip(&fr.magnitude).filter(|(f, _)| (0.1..=5.0).contains(*f)).map(|(f, m)| (*f, *m)).collect();
+                let pts = fr
+                    .frequency_hz
+                    .iter()
+                    .zip(&fr.magnitude)
+                    .filter(|(f, _)| (0.1..=5.0).contains(*f))
+                    .map(|(f, m)| (*f, *m))
+                    .collect();
                 chart = chart.with(Series::new(label(r), pts));
             }
             save(&format!("fig11-{name}-{}.svg", coupling.name()), chart)?;
@@ -304,7 +402,8 @@ fn write_plots(out: &Path, truth: &Trace, results: &[CaseResult], couplings: &[C
     // Coupling options side by side: NRMSE against dt2, one chart per state.
     if couplings.len() > 1 {
         for (k, (name, _)) in STUDY_SIGNALS.iter().enumerate() {
-            let mut chart = Chart::new(&format!("NRMSE of {name} by coupling"), "dt2 (ms)", "NRMSE").log_y();
+            let mut chart =
+                Chart::new(&format!("NRMSE of {name} by coupling"), "dt2 (ms)", "NRMSE").log_y();
             for coupling in couplings {
                 let pts = results
                     .iter()
@@ -313,7 +412,7 @@ fn write_plots(out: &Path, truth: &Trace, results: &[CaseResult], couplings: &[C
                     .collect();
                 chart = chart.with(Series::new(coupling.name(), pts));
             }
-            save(&format!("coupling-nrmse-{name}.svg", ), chart)?;
+            save(&format!("coupling-nrmse-{name}.svg",), chart)?;
         }
     }
     Ok(())

@@ -27,8 +27,8 @@ pub struct RigArgs {
 
 pub fn run(config: &PlantConfig, test: &RigTest) -> Result<()> {
     let (result, args) = match test {
-        RigTest::PullByTorque(a) => (rig::pull_by_torque(&config.epas), a),
-        RigTest::PullByRack(a) => (rig::pull_by_rack(&config.epas), a),
+        RigTest::PullByTorque(a) => (rig::pull_by_torque(&config.epas, None), a),
+        RigTest::PullByRack(a) => (rig::pull_by_rack(&config.epas, None), a),
     };
     write(&result, args)
 }
@@ -36,10 +36,16 @@ pub fn run(config: &PlantConfig, test: &RigTest) -> Result<()> {
 fn write(r: &RigRun, args: &RigArgs) -> Result<()> {
     csv::ensure_dir(&args.out)?;
     let csv_path = args.out.join(format!("{}.csv", r.test));
-    csv::write(&csv_path, &[r.x_label, r.y_label], r.samples.iter().map(|&(x, y)| vec![x, y]))?;
+    csv::write(
+        &csv_path,
+        &[r.x_label, r.y_label],
+        r.samples.iter().map(|&(x, y)| vec![x, y]),
+    )?;
     let svg_path = args.out.join(format!("{}.svg", r.test));
-    let chart = Chart::new(r.test, r.x_label, r.y_label).with(Series::new(r.test, r.samples.clone()));
-    std::fs::write(&svg_path, chart.to_svg()).with_context(|| format!("writing {}", svg_path.display()))?;
+    let chart =
+        Chart::new(r.test, r.x_label, r.y_label).with(Series::new(r.test, r.samples.clone()));
+    std::fs::write(&svg_path, chart.to_svg())
+        .with_context(|| format!("writing {}", svg_path.display()))?;
     if let Some(path) = &args.json {
         let json = serde_json::json!({
             "test": r.test,

@@ -74,9 +74,8 @@ pub fn write_trace(path: &Path, trace: &Trace) -> Result<()> {
 
 /// Resolves a case name and a coupling name into a case.
 pub fn resolve_case(case: &str, coupling: &str) -> Result<cosim::Case> {
-    let c = cosim::case_by_name(case).ok_or_else(|| {
-        anyhow!("unknown case `{case}` (known: Ref-1, Ref-2, CS-1..CS-5, truth)")
-    })?;
+    let c = cosim::case_by_name(case)
+        .ok_or_else(|| anyhow!("unknown case `{case}` (known: Ref-1, Ref-2, CS-1..CS-5, truth)"))?;
     let coupling = Coupling::from_name(coupling).ok_or_else(|| {
         anyhow!(
             "unknown coupling `{coupling}` (known: {})",
@@ -93,9 +92,17 @@ pub fn run(config: &PlantConfig, args: &SimArgs) -> Result<()> {
     let started = Instant::now();
     let trace = cosim::run(config, &scenario, &case);
     let cpu = started.elapsed().as_secs_f64();
-    let path = args.out.join(format!("{}-{}.csv", scenario.name, case.name));
+    let path = args
+        .out
+        .join(format!("{}-{}.csv", scenario.name, case.name));
     write_trace(&path, &trace)?;
-    let peak = |f: fn(&Sample) -> f64| trace.samples.iter().map(f).fold(0.0f64, |a, v| a.max(v.abs()));
+    let peak = |f: fn(&Sample) -> f64| {
+        trace
+            .samples
+            .iter()
+            .map(f)
+            .fold(0.0f64, |a, v| a.max(v.abs()))
+    };
     println!(
         "sim {} on `{}` ({} s at {} km/h): {:.1} ms CPU, real-time factor {:.0}x{}; peak |SWA| {:.1} deg, |ay| {:.2} m/s^2, |yaw rate| {:.1} deg/s, |F_rod| {:.0} N; energy residual {:.3} J -> {}",
         case.name,

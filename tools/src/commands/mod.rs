@@ -1,0 +1,5 @@
+//! One module per subcommand.
+
+pub mod paper;
+pub mod rig;
+pub mod sim;
