@@ -24,8 +24,8 @@ pub enum Coupling {
     /// Ramp from the value used at the end of the previous step to the linearly extrapolated
     /// value at the end of this one: a continuous input, no jump at the boundary.
     ExtrapolatedInterpolation,
-    /// Zero-order hold plus a bounded correction that returns the last step's power-bond energy
-    /// residual over the next step.
+    /// Linear extrapolation plus a bounded, filtered correction that returns the power-bond
+    /// energy residual of the last step (net of the correction's own share) over the next.
     EnergyCorrected,
 }
 
@@ -55,8 +55,17 @@ impl Coupling {
     }
 }
 
-/// How much of the energy residual is returned per step (1 = all of it, in one step).
-const ENERGY_GAIN: f64 = 1.0;
+/// The energy residual is returned over about this time, s: in one macro step when steps are
+/// long, spread over several when they are short (returning it all within 1 ms kicks the stiff
+/// rack-belt dynamics into ringing).
+const ENERGY_RETURN_TIME: f64 = 0.01;
+/// Below this flow (m/s of rack velocity) the correction fades out: dividing the residual by a
+/// vanishing velocity would ask for unbounded forces at every direction change.
+const FLOW_REGULARISATION: f64 = 0.02;
+/// Each new correction is blended into the last one with this weight: the residual responds to
+/// the correction through the rack dynamics within one step, and an unfiltered correction can
+/// lock into a period-2 oscillation (seen at dt2 = 5 ms near rack reversals).
+const CORRECTION_BLEND: f64 = 0.3;
 
 /// Predicts one coupling signal over a macro step from the values received at boundaries.
 #[derive(Clone, Copy, Debug)]
@@ -123,7 +132,15 @@ impl CouplingPredictor {
         self.flow = if flow.is_finite() { flow } else { 0.0 };
     }
 
-    /// Energy residual of the macro step just finished, J: (power seen - power produced) x dt.
+    /// The additive energy correction in force over the current macro step (0 unless
+    /// energy-corrected).
+    pub fn correction(&self) -> f64 {
+        self.correction
+    }
+
+    /// Energy residual of the macro step just finished, J: (power seen - power produced) x dt,
+    /// *excluding* what the previous correction itself contributed (feeding that back too
+    /// makes the correction chase its own tail: a period-2 oscillation at the bound).
     /// The next step's value is corrected so that the residual is paid back (bounded).
     pub fn feed_energy_residual(&mut self, residual: f64) {
         if self.coupling != Coupling::EnergyCorrected || !residual.is_finite() {
@@ -133,18 +150,20 @@ impl CouplingPredictor {
         // Correction dF such that dF * v * H = -residual, regularised near v = 0 and bounded to
         // a fraction of the signal so that it can never dominate it.
         let v = self.flow;
-        let v_eps = 1e-3;
-        let raw = -ENERGY_GAIN * residual * v / ((v * v + v_eps * v_eps) * self.macro_step);
-        let bound = 0.25 * self.history[0].abs().max(1.0);
-        self.correction = raw.clamp(-bound, bound);
+        let v_eps = FLOW_REGULARISATION;
+        let gain = self.macro_step / (self.macro_step + ENERGY_RETURN_TIME);
+        let raw = -gain * residual * v / ((v * v + v_eps * v_eps) * self.macro_step);
+        let bound = 0.1 * self.history[0].abs() + 100.0;
+        self.correction += CORRECTION_BLEND * (raw.clamp(-bound, bound) - self.correction);
     }
 
-    /// How many input pieces a consumer stepping over the whole macro step should use.
-    pub fn substeps(&self) -> usize {
-        match self.coupling {
-            Coupling::ZeroOrderHold | Coupling::EnergyCorrected => 1,
-            _ => (self.macro_step / 1e-3).round().max(1.0) as usize,
-        }
+    /// The signal's mean over the current macro step, for a consumer that takes one constant
+    /// input per step (the chassis): Simpson's rule, exact for every predictor here (all are
+    /// polynomials of degree <= 2 in time). For a velocity input this makes the integrated
+    /// position at the step's end exact, at the cost of one chassis step per macro step.
+    pub fn mean(&self) -> f64 {
+        let h = self.macro_step;
+        (self.predict(0.0) + 4.0 * self.predict(0.5 * h) + self.predict(h)) / 6.0
     }
 
     /// The signal at `tau` seconds after the current macro step's start.
@@ -152,7 +171,7 @@ impl CouplingPredictor {
         let s = tau / self.macro_step;
         match self.coupling {
             Coupling::ZeroOrderHold => self.history[0],
-            Coupling::EnergyCorrected => self.history[0] + self.correction,
+            Coupling::EnergyCorrected => self.extrapolate(s) + self.correction,
             Coupling::Linear | Coupling::Quadratic => self.extrapolate(s),
             Coupling::ExtrapolatedInterpolation => {
                 let (a, b) = self.ramp;
@@ -167,7 +186,7 @@ impl CouplingPredictor {
         let [y0, y1, y2] = self.history;
         let order = match self.coupling {
             Coupling::Quadratic => 2,
-            Coupling::Linear | Coupling::ExtrapolatedInterpolation => 1,
+            Coupling::Linear | Coupling::ExtrapolatedInterpolation | Coupling::EnergyCorrected => 1,
             _ => 0,
         }
         .min(self.received.saturating_sub(1));

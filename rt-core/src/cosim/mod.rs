@@ -241,27 +241,23 @@ impl ChassisStepper {
     /// step (tie-rod force x the rack velocity it used, J).
     pub fn macro_step(&mut self, rack_velocity: f64, vehicle_speed: f64) -> (ChassisOutput, f64) {
         self.rack_velocity.push(rack_velocity);
-        let pieces = self.rack_velocity.substeps();
-        let h = self.macro_step / pieces as f64;
-        let mut energy = 0.0;
-        let mut out = self.chassis.output();
-        for s in 0..pieces {
-            let v = self.rack_velocity.predict((s as f64 + 0.5) * h);
-            out = self.chassis.step(
-                &ChassisInput {
-                    rack_velocity: v,
-                    vehicle_speed,
-                },
-                h,
-            );
-            energy += out.tie_rod_force * v * h;
-        }
+        let v = self.rack_velocity.mean();
+        let force_before = self.chassis.output().tie_rod_force;
+        let out = self.chassis.step(
+            &ChassisInput {
+                rack_velocity: v,
+                vehicle_speed,
+            },
+            self.macro_step,
+        );
+        // Trapezoidal power integral over the step (the velocity is constant over it).
+        let energy = 0.5 * (force_before + out.tie_rod_force) * v * self.macro_step;
         (out, energy)
     }
 
-    /// The rack velocity the chassis is using at `tau` into the current macro step.
-    pub fn rack_velocity_seen(&self, tau: f64) -> f64 {
-        self.rack_velocity.predict(tau)
+    /// The (constant) rack velocity the chassis uses over the current macro step.
+    pub fn rack_velocity_used(&self) -> f64 {
+        self.rack_velocity.mean()
     }
 }
 
@@ -274,6 +270,8 @@ pub struct EpasStepper {
     dt: f64,
     /// Power-bond energy the EPAS gave off in the current macro step, J.
     macro_energy: f64,
+    /// The part of `macro_energy` due to the energy correction itself, J.
+    correction_energy: f64,
     last_output: EpasOutput,
 }
 
@@ -286,6 +284,7 @@ impl EpasStepper {
             tie_rod_force: CouplingPredictor::new(coupling, macro_step),
             dt,
             macro_energy: 0.0,
+            correction_energy: 0.0,
             last_output,
         }
     }
@@ -295,9 +294,11 @@ impl EpasStepper {
     pub fn on_boundary(&mut self, tie_rod_force: f64, chassis_energy: f64) -> f64 {
         let residual = self.macro_energy - chassis_energy;
         self.tie_rod_force.set_flow(self.last_output.rack_velocity);
-        self.tie_rod_force.feed_energy_residual(residual);
+        self.tie_rod_force
+            .feed_energy_residual(residual - self.correction_energy);
         self.tie_rod_force.push(tie_rod_force);
         self.macro_energy = 0.0;
+        self.correction_energy = 0.0;
         residual
     }
 
@@ -309,6 +310,7 @@ impl EpasStepper {
             .plant
             .tick(&plant_input(driver, tie_rod_force), self.dt);
         self.macro_energy += tie_rod_force * out.rack_velocity * self.dt;
+        self.correction_energy += self.tie_rod_force.correction() * out.rack_velocity * self.dt;
         self.last_output = out;
         (out, tie_rod_force)
     }
@@ -370,7 +372,7 @@ fn run_jacobi(
                 epas: epas_out,
                 motor_torque: epas.plant.controller.terms().motor_torque,
                 tie_rod_force_seen: tie_rod_force,
-                rack_velocity_seen: chassis.rack_velocity_seen((j as f64 + 0.5) * dt1),
+                rack_velocity_seen: chassis.rack_velocity_used(),
                 // The chassis value of the last completed macro step.
                 chassis: if j + 1 == ticks_per_macro {
                     next_chassis
