@@ -159,9 +159,23 @@ pub struct Trace {
     /// P_epas = F_rod seen by the EPAS x its rack velocity and P_chassis = F_rod produced by the
     /// chassis x the rack velocity it saw. Zero for mono runs.
     pub energy_residual: f64,
-    /// True when the run blew up (non-finite or absurd state) and was stopped there.
+    /// Worst ratio, over any window of [`ENERGY_WINDOW`] macro steps, of the energy residual to
+    /// the energy exchanged through the power bond (0 for mono runs): a coupling-quality
+    /// figure; above [`UNSTABLE_ENERGY_RATIO`] the coupling is taken as unstable.
+    pub worst_energy_ratio: f64,
+    /// True when the run blew up (non-finite or absurd state, or the coupling's energy error
+    /// exceeded the energy it carried) and was stopped there.
     pub diverged: bool,
 }
+
+/// Macro steps over which the energy-based instability check sums.
+pub const ENERGY_WINDOW: usize = 16;
+/// A coupling whose energy residual exceeds this share of the exchanged energy over a window
+/// no longer transmits the physics: it is creating energy, the mark of Jacobi instability.
+pub const UNSTABLE_ENERGY_RATIO: f64 = 1.0;
+/// Windows that exchange less than this (J) are not judged: near straight driving both terms
+/// are noise.
+const ENERGY_FLOOR: f64 = 0.5;
 
 impl Trace {
     /// One signal of the run as a vector.
@@ -197,14 +211,41 @@ fn steps_of(duration: f64, step_us: u32) -> usize {
     (duration * 1e6 / step_us as f64).round() as usize
 }
 
-/// States this far beyond any physical value mean the run went unstable.
-fn is_diverged(e: &EpasOutput, c: &ChassisOutput) -> bool {
-    let finite = e.swa.is_finite()
-        && e.rack_velocity.is_finite()
-        && c.yaw_rate.is_finite()
-        && c.lateral_velocity.is_finite()
-        && c.tie_rod_force.is_finite();
-    !finite || e.swa.abs() > 100.0 || c.yaw_rate.abs() > 100.0
+/// Watches a run for numerical instability of the coupling: a non-finite or absurd state, or
+/// the rack swinging from one end stop to the other at road speed, which no steering manoeuvre
+/// of the study does (the paper's scenarios stay far inside the stroke) but a coupling that
+/// amplifies every reversal ends in.
+#[derive(Clone, Copy, Debug)]
+struct InstabilityWatch {
+    stop: f64,
+    hit_positive: bool,
+    hit_negative: bool,
+}
+
+impl InstabilityWatch {
+    fn new(config: &PlantConfig) -> Self {
+        Self {
+            stop: 0.98 * config.epas.housing.stroke,
+            hit_positive: false,
+            hit_negative: false,
+        }
+    }
+
+    fn diverged(&mut self, e: &EpasOutput, c: &ChassisOutput, vehicle_speed: f64) -> bool {
+        let finite = e.swa.is_finite()
+            && e.rack_velocity.is_finite()
+            && c.yaw_rate.is_finite()
+            && c.lateral_velocity.is_finite()
+            && c.tie_rod_force.is_finite();
+        if !finite || e.swa.abs() > 100.0 || c.yaw_rate.abs() > 100.0 {
+            return true;
+        }
+        if vehicle_speed > 5.0 {
+            self.hit_positive |= e.rack_position >= self.stop;
+            self.hit_negative |= e.rack_position <= -self.stop;
+        }
+        self.hit_positive && self.hit_negative
+    }
 }
 
 fn plant_input(d: &DriverSample, tie_rod_force: f64) -> PlantInput {
@@ -342,9 +383,12 @@ fn run_jacobi(
     let mut samples = Vec::with_capacity(macro_steps * ticks_per_macro + 1);
     let mut energy_residual = 0.0;
     let mut diverged = false;
+    let mut watch = InstabilityWatch::new(config);
 
     let mut chassis_out = chassis.chassis.output();
     let mut chassis_energy = 0.0;
+    let mut window = [(0.0f64, 0.0f64); ENERGY_WINDOW];
+    let mut worst_energy_ratio = 0.0f64;
     samples.push(Sample {
         t: 0.0,
         steering_torque: scenario.sample(0.0).steering_torque,
@@ -355,7 +399,19 @@ fn run_jacobi(
 
     'macro_steps: for k in 0..macro_steps {
         // Exchange at the macro-step boundary: both see only values from T_k and before.
-        energy_residual += epas.on_boundary(chassis_out.tie_rod_force, chassis_energy);
+        let residual = epas.on_boundary(chassis_out.tie_rod_force, chassis_energy);
+        energy_residual += residual;
+        window[k % ENERGY_WINDOW] = (residual.abs(), chassis_energy.abs());
+        let (res_sum, exchanged) = window
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (r, e)| (a + r, b + e));
+        if exchanged > ENERGY_FLOOR {
+            worst_energy_ratio = worst_energy_ratio.max(res_sum / exchanged);
+        }
+        if worst_energy_ratio > UNSTABLE_ENERGY_RATIO {
+            diverged = true;
+            break 'macro_steps;
+        }
         let rack_velocity = epas.output().rack_velocity;
         let (next_chassis, energy) = chassis.macro_step(rack_velocity, scenario.vehicle_speed());
         chassis_energy = energy;
@@ -380,7 +436,7 @@ fn run_jacobi(
                     chassis_out
                 },
             });
-            if is_diverged(&epas_out, &next_chassis) {
+            if watch.diverged(&epas_out, &next_chassis, driver.vehicle_speed) {
                 diverged = true;
                 break 'macro_steps;
             }
@@ -391,6 +447,7 @@ fn run_jacobi(
         case: *case,
         samples,
         energy_residual,
+        worst_energy_ratio,
         diverged,
     }
 }
@@ -469,6 +526,7 @@ fn run_mono(
     // Absolute tolerances: the relative tolerance times each state's typical magnitude.
     let atol = MonoVector::from_fn(|i, _| rtol * MONO_STATE_SCALES[i]);
     let mut h = 1e-5;
+    let mut watch = InstabilityWatch::new(config);
     let mut samples = Vec::with_capacity(comm_steps * records_per_comm + 1);
     let mut diverged = false;
     let outputs = |x: &MonoVector, steering_torque: f64, motor_torque: f64, speed: f64| {
@@ -548,7 +606,7 @@ fn run_mono(
                 rack_velocity_seen: e.rack_velocity,
                 chassis: c,
             });
-            if is_diverged(&e, &c) {
+            if watch.diverged(&e, &c, driver.vehicle_speed) {
                 diverged = true;
                 break 'comm;
             }
@@ -562,6 +620,7 @@ fn run_mono(
         case: *case,
         samples,
         energy_residual: 0.0,
+        worst_energy_ratio: 0.0,
         diverged,
     }
 }

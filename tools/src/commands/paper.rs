@@ -71,6 +71,7 @@ struct CaseResult {
     responses: Vec<FrequencyResponse>,
     unstable_on: Vec<&'static str>,
     energy_residual: f64,
+    worst_energy_ratio: f64,
 }
 
 /// CPU time of a run: the fastest of several repetitions for short runs (the machine is
@@ -166,6 +167,7 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
                 duration_s: sine.duration_s,
                 nrmse,
                 energy_residual: trace.energy_residual,
+                worst_energy_ratio: trace.worst_energy_ratio,
                 sine: trace,
                 responses,
                 unstable_on,
@@ -224,6 +226,7 @@ fn summary_json(results: &[CaseResult], yaw_hz: f64) -> Value {
                 "realtime_factor": r.duration_s / r.cpu_time_s,
                 "nrmse": nrmse,
                 "energy_residual_j": r.energy_residual,
+                "worst_energy_ratio": r.worst_energy_ratio,
                 "tf_deviation_at_yaw_eigenfrequency": deviation,
                 "unstable_on": r.unstable_on,
             })
@@ -250,9 +253,12 @@ fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> Str
     );
     let _ = writeln!(
         md,
-        "| case | coupling | dt1 ms | dt2 ms | CPU ms | RT factor | NRMSE SWA | rack speed | yaw rate | vy | dev SWA/SWT @fyaw | energy residual J | unstable on |"
+        "| case | coupling | dt1 ms | dt2 ms | CPU ms | RT factor | NRMSE SWA | rack speed | yaw rate | vy | dev SWA/SWT @fyaw | energy residual J | worst energy ratio | unstable on |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for r in results {
         let n = |name: &str| {
             r.nrmse
@@ -264,7 +270,7 @@ fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> Str
             .map_or("-".into(), |d| format!("{:+.2} %", d * 100.0));
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {:.2} | {:.0} | {:.3} % | {:.3} % | {:.3} % | {:.3} % | {} | {:.3} | {} |",
+            "| {} | {} | {} | {} | {:.2} | {:.0} | {:.3} % | {:.3} % | {:.3} % | {:.3} % | {} | {:.3} | {:.3} | {} |",
             r.case.name,
             r.coupling.map_or("-", |c| c.name()),
             r.case.dt1_ms(),
@@ -277,6 +283,7 @@ fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> Str
             n("vy") * 100.0,
             dev,
             r.energy_residual,
+            r.worst_energy_ratio,
             if r.unstable_on.is_empty() { "-".into() } else { r.unstable_on.join(", ") }
         );
     }
