@@ -110,3 +110,41 @@ pub fn yaw_eigenfrequency(p: &ChassisParams, speed: f64) -> f64 {
         cf * cr * l * l / (p.mass * p.yaw_inertia * u * u) + (cr * lr - cf * lf) / p.yaw_inertia;
     wn2.max(0.0).sqrt() / (2.0 * std::f64::consts::PI)
 }
+
+/// Natural frequency (Hz) of the full model's yaw mode at `speed` (m/s), tyre relaxation
+/// included: the slowest oscillatory eigenvalue pair of the numerical Jacobian of
+/// [`Chassis::derivatives`] about straight driving, without the rack position (the steering
+/// input). Relaxation lag raises it above the single-track [`yaw_eigenfrequency`]; the
+/// co-simulation's coupling errors peak here. `None` if the mode is not oscillatory.
+pub fn yaw_mode_frequency(p: &ChassisParams, speed: f64) -> Option<f64> {
+    use nalgebra::SMatrix;
+    let chassis = Chassis::new(p);
+    let input = ChassisInput {
+        rack_velocity: 0.0,
+        vehicle_speed: speed,
+    };
+    let keep = [
+        idx::LATERAL_VELOCITY,
+        idx::YAW_RATE,
+        idx::SLIP_FL,
+        idx::SLIP_FR,
+        idx::SLIP_RL,
+        idx::SLIP_RR,
+    ];
+    let mut jac = SMatrix::<f64, 6, 6>::zeros();
+    for (col, &k) in keep.iter().enumerate() {
+        let h = 1e-7;
+        let (mut xp, mut xm) = (ChassisVector::zeros(), ChassisVector::zeros());
+        xp[k] += h;
+        xm[k] -= h;
+        let d = (chassis.derivatives(&xp, &input) - chassis.derivatives(&xm, &input)) / (2.0 * h);
+        for (row, &r) in keep.iter().enumerate() {
+            jac[(row, col)] = d[r];
+        }
+    }
+    jac.complex_eigenvalues()
+        .iter()
+        .filter(|l| l.im > 1e-6)
+        .min_by(|a, b| a.norm().total_cmp(&b.norm()))
+        .map(|pair| pair.norm() / (2.0 * std::f64::consts::PI))
+}

@@ -175,15 +175,28 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
         }
     }
 
-    let yaw_hz = rt_core::chassis::yaw_eigenfrequency(&config.chassis, sine.vehicle_speed());
+    let speed = sine.vehicle_speed();
+    let single_track_hz = rt_core::chassis::yaw_eigenfrequency(&config.chassis, speed);
+    // The full model's yaw mode (tyre relaxation included) is where coupling errors peak.
+    let yaw_hz =
+        rt_core::chassis::yaw_mode_frequency(&config.chassis, speed).unwrap_or(single_track_hz);
     write_plots(&args.out, &truth, &results, &couplings)?;
-    let json = summary_json(&results, yaw_hz);
+    let mut json = summary_json(&results, yaw_hz);
+    json["yaw_eigenfrequency_single_track_hz"] = json!(single_track_hz);
     let json_text = serde_json::to_string_pretty(&json)?;
     std::fs::write(args.out.join("paper.json"), &json_text).context("writing paper.json")?;
     if let Some(path) = &args.json {
         std::fs::write(path, &json_text).with_context(|| format!("writing {}", path.display()))?;
     }
-    let md = summary_markdown(&results, yaw_hz, &sine);
+    let mut md = summary_markdown(&results, yaw_hz, &sine);
+    let _ = writeln!(
+        md,
+        "\nYaw eigenfrequency at {:.0} km/h: {yaw_hz:.2} Hz for the full chassis model (tyre relaxation \
+         included), {single_track_hz:.2} Hz for the linear single-track formula (design.md); the paper \
+         reports about 1.1 Hz.",
+        sine.vehicle_speed_kmh
+    );
+    md.push_str(&low_speed_ref2(config, &sine));
     std::fs::write(args.out.join("summary.md"), &md).context("writing summary.md")?;
     print!("{md}");
     println!("\nwritten to {}", args.out.display());
@@ -287,12 +300,12 @@ fn summary_markdown(results: &[CaseResult], yaw_hz: f64, sine: &Scenario) -> Str
             if r.unstable_on.is_empty() { "-".into() } else { r.unstable_on.join(", ") }
         );
     }
-    md.push_str(&shape_verdict(results));
+    md.push_str(&shape_verdict(results, yaw_hz));
     md
 }
 
 /// Checks the expected shape of the paper's findings and says so in words.
-fn shape_verdict(results: &[CaseResult]) -> String {
+fn shape_verdict(results: &[CaseResult], yaw_hz: f64) -> String {
     let mut md = String::from("\n## Shape of the result against the paper\n\n");
     let zoh: Vec<&CaseResult> = results
         .iter()
@@ -320,6 +333,67 @@ fn shape_verdict(results: &[CaseResult]) -> String {
             mean_err(ref2) * 100.0
         );
     }
+    // Where the SWA/SWT deviation from Ref-1 peaks, per co-simulation case.
+    if let Some(reference) = results.iter().find(|r| r.case.name == "Ref-1") {
+        let peaks: Vec<String> = cs
+            .iter()
+            .filter_map(|r| {
+                let fr = &r.responses[0];
+                fr.frequency_hz
+                    .iter()
+                    .zip(&fr.magnitude)
+                    .filter(|(f, _)| (0.2..=4.0).contains(*f))
+                    .filter_map(|(f, m)| {
+                        let m0 = reference.responses[0].magnitude_at(*f)?;
+                        Some((*f, (m / m0 - 1.0).abs()))
+                    })
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(f, d)| format!("{} {:.2} Hz ({:+.0} %)", r.case.name, f, d * 100.0))
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "- SWA/SWT deviates most from Ref-1 at (searched 0.2-4 Hz; yaw eigenfrequency {yaw_hz:.2} Hz): {}.",
+            peaks.join(", ")
+        );
+    }
+    md
+}
+
+/// Ref-2's error depends on the loop gain of the controller, which the speed-dependent assist
+/// sets: at 80 km/h the boost is small, at walking pace it is ~10x. Runs the sine at 5 km/h to
+/// show where the paper's "Ref-2 is useless" finding comes from.
+fn low_speed_ref2(config: &PlantConfig, sine: &Scenario) -> String {
+    let mut slow = sine.clone();
+    slow.vehicle_speed_kmh = 5.0;
+    let truth = cosim::run(config, &slow, &TRUTH);
+    let mut md = String::from(
+        "\n## Ref-2 and the assist gain\n\nRef-2 samples the controller every 5 ms. Its error \
+         grows with the loop gain of the assist, which falls with speed. The same sine at 5 km/h \
+         (boost gain ~10x higher), against its own truth reference:\n\n| case | NRMSE SWA | rack speed |\n|---|---|---|\n",
+    );
+    for case in [TABLE2[1], TABLE2[2], TABLE2[4]] {
+        let trace = cosim::run(config, &slow, &case);
+        let e = |k: usize| {
+            nrmse(
+                &trace.signal(STUDY_SIGNALS[k].1),
+                &truth.signal(STUDY_SIGNALS[k].1),
+            )
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {:.3} % | {:.3} % |",
+            case.name,
+            e(0) * 100.0,
+            e(1) * 100.0
+        );
+    }
+    md.push_str(
+        "\nAt low speed Ref-2 is by far the worst, as in the paper, whose supplier controller runs \
+         a high-gain loop designed for 1 kHz. At 80 km/h our assist map's boost is moderate and a \
+         5 ms hold costs little, while the co-simulation's coupling delay acts directly on the \
+         chassis' tie-rod force, which the driver feels near the yaw eigenfrequency.\n",
+    );
     md
 }
 

@@ -1,0 +1,111 @@
+//! The offline subcommands end to end, through the real binary: what a user runs.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn steerplant() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_steerplant"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("steerplant-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn paper_reproduces_table_2_with_the_expected_shape() {
+    let dir = scratch("paper");
+    let out = steerplant()
+        .args(["paper", "--out"])
+        .arg(&dir)
+        .arg("--json")
+        .arg(dir.join("p.json"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j = json(&dir.join("p.json"));
+    let cases = j["cases"].as_array().unwrap();
+    let names: Vec<&str> = cases.iter().map(|c| c["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        ["Ref-1", "Ref-2", "CS-1", "CS-2", "CS-3", "CS-4", "CS-5"]
+    );
+    let mean = |c: &serde_json::Value| {
+        ["swa", "rack_speed", "yaw_rate", "vy"]
+            .iter()
+            .map(|k| c["nrmse"][k].as_f64().unwrap())
+            .sum::<f64>()
+    };
+    assert!(mean(&cases[2]) < mean(&cases[4]) && mean(&cases[4]) < mean(&cases[6]));
+    assert!(cases[4]["realtime_factor"].as_f64().unwrap() > 1.0);
+    assert_eq!(cases[4]["dt2_ms"].as_f64(), Some(10.0));
+    let f = j["yaw_eigenfrequency_hz"].as_f64().unwrap();
+    assert!((0.9..1.5).contains(&f), "{f}");
+    for file in [
+        "summary.md",
+        "fig10-nrmse-zoh.svg",
+        "fig9-swa-zoh.svg",
+        "fig11-swt_to_swa-zoh.svg",
+    ] {
+        assert!(dir.join(file).exists(), "{file} missing");
+    }
+}
+
+#[test]
+fn rig_writes_csv_plot_and_json_with_a_positive_half_width() {
+    let dir = scratch("rig");
+    for (test, unit) in [("pull-by-torque", "Nm"), ("pull-by-rack", "N")] {
+        let out = steerplant()
+            .args(["rig", test, "--out"])
+            .arg(&dir)
+            .arg("--json")
+            .arg(dir.join(format!("{test}.json")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let j = json(&dir.join(format!("{test}.json")));
+        assert_eq!(j["unit"], unit);
+        assert!(j["hysteresis_half_width"].as_f64().unwrap() > 0.0);
+    }
+}
+
+#[test]
+fn sim_writes_a_csv_and_bad_input_is_named() {
+    let dir = scratch("sim");
+    let out = steerplant()
+        .args(["sim", "--case", "CS-5", "--scenario", "step", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let csv = std::fs::read_to_string(dir.join("step-CS-5.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5002, "header + 5001 samples at 1 ms");
+
+    let out = steerplant()
+        .args(["sim", "--case", "CS-9"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown case `CS-9`"));
+
+    let out = steerplant()
+        .args(["--set", "chassis.mass=-1", "sim"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("chassis.mass"));
+}
