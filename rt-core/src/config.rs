@@ -281,6 +281,38 @@ impl Validate for PlantConfig {
         self.controller.validate(&key(prefix, "controller"))?;
         self.chassis.validate(&key(prefix, "chassis"))?;
         self.runtime.validate(&key(prefix, "runtime"))?;
+        self.check_controller_calibration(prefix)
+    }
+}
+
+impl PlantConfig {
+    /// The controller carries its own calibration of the mechanics (as a real ECU does); it must
+    /// match the mechanics it runs on, within 1 %, or the assist map is applied to a wrong torque.
+    fn check_controller_calibration(&self, prefix: &str) -> Result<(), ConfigError> {
+        let c = key(prefix, "controller");
+        let pairs = [
+            (
+                "torsion_bar_stiffness",
+                self.controller.torsion_bar_stiffness,
+                self.epas.column.torsion_bar_stiffness,
+                "epas.column.torsion_bar_stiffness",
+            ),
+            (
+                "motor_per_pinion",
+                self.controller.motor_per_pinion,
+                self.epas.motor_per_pinion(),
+                "epas.rack.pinion_radius x epas.belt motor rad per rack m",
+            ),
+        ];
+        for (field, calibrated, actual, source) in pairs {
+            require(
+                (calibrated / actual - 1.0).abs() <= 0.01,
+                &c,
+                field,
+                calibrated,
+                &format!("within 1 % of {source} = {actual}"),
+            )?;
+        }
         Ok(())
     }
 }

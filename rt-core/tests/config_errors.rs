@@ -100,3 +100,15 @@ fn good_set_override_is_applied() {
     let cfg: PlantConfig = load(None, &["epas.rack.mass=35".to_string()]).unwrap();
     assert_eq!(cfg.epas.rack.mass, 35.0);
 }
+
+#[test]
+fn controller_calibration_must_match_the_mechanics() {
+    let err = rt_core::config::load::<rt_core::config::PlantConfig>(
+        None,
+        &["epas.column.torsion_bar_stiffness=150".to_string()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("controller.torsion_bar_stiffness"), "{err}");
+    assert!(err.contains("epas.column.torsion_bar_stiffness"), "{err}");
+}
