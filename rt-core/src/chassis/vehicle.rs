@@ -299,7 +299,7 @@ mod tests {
         let p = load::<PlantConfig>(None, &[]).unwrap().chassis;
         let mut c = Chassis::new(&p);
         let mut x = ChassisVector::zeros();
-        x[idx::RACK_POSITION] = 0.0054; // about 3.5 m/s^2 at 80 km/h
+        x[idx::RACK_POSITION] = 0.0031; // about 3.5 m/s^2 at 80 km/h (8 mm pinion table)
         c.set_state(&x);
         let input = ChassisInput {
             rack_velocity: 0.0,
