@@ -4,6 +4,7 @@
 //! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
 //! (`drive`), soak tests and latency reports.
 
+mod can_link;
 mod commands;
 mod csv;
 mod plot;
@@ -13,6 +14,11 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use rt_core::config::{self, PlantConfig};
 use std::path::PathBuf;
+
+/// Counts allocations so `steerplant run` can prove its RT loops allocate nothing.
+#[global_allocator]
+static ALLOC: rt_core::runtime::alloc::CountingAllocator =
+    rt_core::runtime::alloc::CountingAllocator;
 
 #[derive(Parser)]
 #[command(
@@ -40,6 +46,10 @@ enum Command {
     /// The virtual steering rig (paper Figs 3, 4), controller off.
     #[command(subcommand)]
     Rig(commands::rig::RigTest),
+    /// The real-time plant: EPAS 1 kHz + chassis 100 Hz loops over the bus, latency report.
+    Run(commands::run::RunArgs),
+    /// The platform's latency floor: cyclictest at the EPAS loop's interval/priority/core.
+    Baseline(commands::baseline::BaselineArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -62,6 +72,8 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Sim(args) => commands::sim::run(&load_config(cli)?, args),
         Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
+        Command::Run(args) => commands::run::run(&load_config(cli)?, args),
+        Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(

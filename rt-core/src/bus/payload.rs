@@ -92,6 +92,19 @@ pub struct EpasStatePayload {
     pub motor_torque: f64,
     /// Monotonic time of the driver command that produced this state, ns (end-to-end).
     pub source_rx_time_ns: u64,
+    /// Vehicle speed the EPAS used for this step, m/s.
+    pub vehicle_speed: f64,
+    /// The last macro-step boundary (a step that is a multiple of the chassis ratio) at or
+    /// before `step`: the chassis step `j` needs exactly the EPAS output of step `j * ratio`,
+    /// and it must not race with the next EPAS tick, so that value is carried here until the
+    /// next boundary.
+    pub boundary_step: u64,
+    /// Rack velocity of the EPAS state at `boundary_step`, m/s.
+    pub boundary_rack_velocity: f64,
+    /// Vehicle speed at `boundary_step`, m/s.
+    pub boundary_vehicle_speed: f64,
+    /// Bit 0: a published value was non-finite or out of its physical range and was clamped.
+    pub flags: u64,
 }
 payload!(EpasStatePayload, "epas_state");
 
@@ -120,6 +133,17 @@ pub struct ChassisStatePayload {
     pub rack_position: f64,
     /// Vehicle speed, m/s.
     pub vehicle_speed: f64,
+    /// Power-bond energy the chassis took in over the macro step (tie-rod force x the rack
+    /// velocity it used x dt), J; the EPAS compares it with its own (coupling quality).
+    pub power_bond_energy: f64,
+    /// The EPAS boundary step whose rack velocity this step used.
+    pub epas_boundary_step: u64,
+    /// Chassis loop overruns so far.
+    pub overruns: u64,
+    /// Macro steps the chassis lost (its EPAS input of that step was already overwritten).
+    pub lost_steps: u64,
+    /// Bit 0: a published value was non-finite or out of range and was clamped.
+    pub flags: u64,
 }
 payload!(ChassisStatePayload, "chassis_state");
 
@@ -144,5 +168,18 @@ pub struct PlantStatusPayload {
     pub stale_chassis_steps: u64,
     /// EPAS ticks so far.
     pub epas_ticks: u64,
+    /// Chassis steps without fresh chassis state, over the whole run.
+    pub stale_chassis_total: u64,
+    /// Monotonic time of EPAS step 0, ns: the shared step grid (a restarted chassis aligns to
+    /// it; CLOCK_MONOTONIC is system-wide).
+    pub grid_start_ns: u64,
+    /// EPAS period, ns.
+    pub period_ns: u64,
+    /// EPAS steps per chassis step.
+    pub chassis_ratio: u64,
+    /// Accumulated power-bond energy residual (EPAS - chassis) over fresh boundaries, J.
+    pub energy_residual: f64,
+    /// Process id of the EPAS role.
+    pub epas_pid: u64,
 }
 payload!(PlantStatusPayload, "plant_status");

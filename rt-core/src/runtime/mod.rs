@@ -14,6 +14,7 @@
 pub mod alloc;
 pub mod baseline;
 pub mod periodic;
+pub mod plant;
 pub mod platform;
 pub mod reporter;
 pub mod signal;
@@ -66,6 +67,14 @@ pub struct RuntimeParams {
     pub warmup_ticks: u64,
     /// iceoryx2 service-name prefix of the plant bus (`<prefix>/driver_command`, ...).
     pub bus_prefix: String,
+    /// Coupling predictor of the real-time Jacobi loops ([`crate::cosim::Coupling::name`]:
+    /// `zoh`, `linear`, `quadratic`, `extrapolated-interpolation`, `energy-corrected`).
+    #[serde(default = "default_coupling")]
+    pub coupling: String,
+}
+
+fn default_coupling() -> String {
+    "zoh".into()
 }
 
 impl Default for RuntimeParams {
@@ -86,6 +95,7 @@ impl Default for RuntimeParams {
             lock_memory: true,
             warmup_ticks: 100,
             bus_prefix: "steerplant".into(),
+            coupling: default_coupling(),
         }
     }
 }
@@ -98,6 +108,11 @@ impl RuntimeParams {
     /// Chassis period, ns.
     pub fn chassis_period_ns(&self) -> u64 {
         self.chassis_period_us * 1000
+    }
+    /// The coupling option (validated: [`Validate`] rejects unknown names; ZOH if unknown).
+    pub fn coupling(&self) -> crate::cosim::Coupling {
+        crate::cosim::Coupling::from_name(&self.coupling)
+            .unwrap_or(crate::cosim::Coupling::ZeroOrderHold)
     }
     /// EPAS steps per chassis step.
     pub fn chassis_ratio(&self) -> u64 {
@@ -231,6 +246,14 @@ impl Validate for RuntimeParams {
             8192.0,
         )?;
         in_range(prefix, "warmup_ticks", self.warmup_ticks as f64, 1.0, 1e6)?;
+        if crate::cosim::Coupling::from_name(&self.coupling).is_none() {
+            return Err(ConfigError::Invalid {
+                key: key(prefix, "coupling"),
+                value: self.coupling.clone(),
+                reason: "unknown coupling".into(),
+                allowed: crate::cosim::Coupling::ALL.map(|c| c.name()).join(", "),
+            });
+        }
         let name_ok = !self.bus_prefix.is_empty()
             && self
                 .bus_prefix

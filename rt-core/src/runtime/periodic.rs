@@ -51,6 +51,9 @@ pub struct LoopSpec {
     /// (EPAS step k at start + k·1 ms, chassis step j at start + j·10 ms). `None`: one period
     /// after the setup closure returned.
     pub start_at_ns: Option<u64>,
+    /// Step index of the first tick (at `start_at_ns`): non-zero for a loop joining a running
+    /// step grid.
+    pub first_step: u64,
     /// The loop stops at the next period boundary once this is set.
     pub stop: Arc<AtomicBool>,
     /// Also stop on SIGINT/SIGTERM ([`signal::stop_requested`]).
@@ -70,6 +73,7 @@ impl LoopSpec {
             warmup_ticks: 10,
             max_ticks: 0,
             start_at_ns: None,
+            first_step: 0,
             stop: Arc::new(AtomicBool::new(false)),
             stop_on_signal: true,
         }
@@ -144,7 +148,9 @@ where
             setup(status).map_err(|e| format!("{}: setup failed: {e}", spec.rt.name))?;
         let mut stats = stats;
         let mut timer = match spec.start_at_ns {
-            Some(s) => PeriodicTimer::starting_at(MonotonicClock, spec.period_ns, s),
+            Some(s) => {
+                PeriodicTimer::starting_at_step(MonotonicClock, spec.period_ns, s, spec.first_step)
+            }
             None => PeriodicTimer::monotonic(spec.period_ns),
         };
         let mut n: u64 = 0;

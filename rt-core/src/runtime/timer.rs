@@ -145,13 +145,20 @@ impl<C: Clock> PeriodicTimer<C> {
 
     /// A timer whose step 0 is scheduled at the absolute time `start_ns`.
     pub fn starting_at(clock: C, period_ns: u64, start_ns: u64) -> Self {
+        Self::starting_at_step(clock, period_ns, start_ns, 0)
+    }
+
+    /// A timer whose first tick carries step `first_step` and is scheduled at `start_ns`: a loop
+    /// joining a step grid that started earlier (a restarted chassis aligning to the running
+    /// EPAS) keeps the grid's global step numbers.
+    pub fn starting_at_step(clock: C, period_ns: u64, start_ns: u64, first_step: u64) -> Self {
         assert!(period_ns > 0, "period must be positive");
         Self {
             clock,
             period_ns,
             start_ns,
             next_ns: start_ns,
-            next_step: 0,
+            next_step: first_step,
             overruns: 0,
             skipped: 0,
         }

@@ -1,5 +1,7 @@
 //! One module per subcommand.
 
+pub mod baseline;
 pub mod paper;
 pub mod rig;
+pub mod run;
 pub mod sim;

@@ -1,0 +1,1011 @@
+//! The plant in real time: the EPAS loop (1 kHz) and the chassis loop (100 Hz) over the bus,
+//! driving exactly the steppers the offline Jacobi run is built from
+//! ([`EpasStepper`], [`ChassisStepper`]), so that a run without missed deadlines reproduces
+//! `cosim::run(.., CS-x)` bit for bit.
+//!
+//! # Step grid and timing convention (design.md, "Co-simulation")
+//! Both loops share one absolute step grid: EPAS step `k` is scheduled at `grid_start + k dt1`,
+//! chassis step `j` at `grid_start + j dt2`, `dt2 = n dt1`.
+//! - EPAS tick `k` computes state `k -> k+1` with the driver input sampled at `t = k dt1` and
+//!   publishes [`EpasStatePayload`] stamped `k+1`. When `k+1` is a macro boundary (a multiple of
+//!   `n`) the payload also records `boundary_step = k+1` and that state's rack velocity and
+//!   speed, carried unchanged until the next boundary: the chassis reads exactly the value of its
+//!   boundary even when the EPAS has already published the next ticks.
+//! - Chassis step `j` reads the boundary value of EPAS step `j n`, runs
+//!   [`ChassisStepper::macro_step`] and publishes [`ChassisStatePayload`] stamped `j+1` with the
+//!   power-bond energy it took in.
+//! - EPAS tick `k = m n` first calls [`EpasStepper::on_boundary`] with the chassis payload
+//!   stamped `m` (read with zero-order hold on the grid, [`BusReader::read_at`]). When it is
+//!   missing the EPAS holds the last tie-rod force, counts a stale chassis step and, after
+//!   `runtime.chassis_stale_steps` consecutive ones, raises [`fault::CHASSIS_STALE`]; the fault
+//!   clears on the first fresh step. Step 0 uses the chassis' initial output (as offline).
+//!
+//! # Missed periods
+//! The timer never fires a burst of ticks after an overrun: missed periods are skipped. The
+//! *model*, however, must keep simulated time equal to wall time (a HIL plant that silently
+//! drops steps drifts away from the simulator and from the chassis' grid), so a late tick runs
+//! the skipped model steps too, at most [`MAX_MODEL_STEPS_PER_TICK`] per tick (bounded compute);
+//! a longer stall is recovered over the following ticks ([`fault::MODEL_LAG`] while behind).
+//! With the built-in scenario the inputs of those steps are exactly the offline ones.
+//!
+//! # Steady state
+//! Every port is created in the loops' setup closures; a tick reads the clock (in the loop) and
+//! the bus, updates relaxed atomics ([`EpasCounters`], [`ChassisCounters`]) and nothing else: no
+//! allocation, lock, logging or I/O. Published values are clamped to physical ranges (never NaN)
+//! and flagged ([`fault::EPAS_CLAMPED`], [`fault::CHASSIS_CLAMPED`]).
+
+use super::periodic::{spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
+use super::reporter::{spawn_reporter, LoopReport, ReporterConfig};
+use super::stats::StatsReceiver;
+use super::timer::{monotonic_now_ns, Tick};
+use super::{alloc, signal};
+use crate::bus::{
+    Bus, BusError, ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload,
+};
+use crate::chassis::{Chassis, ChassisOutput};
+use crate::config::PlantConfig;
+use crate::cosim::{ChassisStepper, Coupling, EpasStepper};
+use crate::epas::EpasOutput;
+use crate::scenario::{DriverSample, Scenario};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Fault bits of [`PlantStatusPayload::fault_bits`].
+pub mod fault {
+    /// No fresh chassis state for `runtime.chassis_stale_steps` consecutive chassis steps; the
+    /// EPAS holds the last tie-rod force.
+    pub const CHASSIS_STALE: u32 = 1 << 0;
+    /// An EPAS output was non-finite or out of range and was clamped before publishing.
+    pub const EPAS_CLAMPED: u32 = 1 << 1;
+    /// A chassis output (as seen by the EPAS) was non-finite or out of range.
+    pub const CHASSIS_CLAMPED: u32 = 1 << 2;
+    /// Bus driver mode: no new driver command for [`super::DRIVER_STALE_STEPS`] EPAS steps (or
+    /// none ever).
+    pub const DRIVER_STALE: u32 = 1 << 3;
+    /// The model is behind the step grid (recovering from a stall).
+    pub const MODEL_LAG: u32 = 1 << 4;
+}
+
+/// [`PlantStatusPayload::mode`] values.
+pub mod mode {
+    /// Set up, not yet ticking.
+    pub const INIT: u32 = 0;
+    /// Driven by the built-in scenario.
+    pub const SCENARIO: u32 = 1;
+    /// Driven by the bus driver command (CAN bridge).
+    pub const BUS: u32 = 2;
+}
+
+/// Model steps a late EPAS tick may run (the skipped ones and its own).
+pub const MAX_MODEL_STEPS_PER_TICK: u64 = 4;
+/// EPAS steps without a new driver command before [`fault::DRIVER_STALE`] (bus mode).
+pub const DRIVER_STALE_STEPS: u64 = 100;
+/// How long a chassis tick waits (spinning on the bus) for the EPAS boundary value of its step
+/// when the EPAS is late, ns.
+pub const CHASSIS_INPUT_WAIT_NS: u64 = 300_000;
+
+/// Where the EPAS loop's driver input comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriverMode {
+    /// The built-in scenario at `t = k dt1` (repeated when the run is longer).
+    Scenario,
+    /// The newest [`DriverCommand`] on the bus (written by a CAN bridge).
+    Bus,
+}
+
+impl DriverMode {
+    /// Parses `scenario` or `bus`.
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "scenario" => Some(Self::Scenario),
+            "bus" => Some(Self::Bus),
+            _ => None,
+        }
+    }
+}
+
+/// Which loops this process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Both loops in this process.
+    All,
+    /// The EPAS loop only.
+    Epas,
+    /// The chassis loop only (aligns itself to a running EPAS).
+    Chassis,
+}
+
+impl Role {
+    /// Parses `all`, `epas` or `chassis`.
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "all" => Some(Self::All),
+            "epas" => Some(Self::Epas),
+            "chassis" => Some(Self::Chassis),
+            _ => None,
+        }
+    }
+    fn has_epas(self) -> bool {
+        matches!(self, Role::All | Role::Epas)
+    }
+    fn has_chassis(self) -> bool {
+        matches!(self, Role::All | Role::Chassis)
+    }
+}
+
+/// What both loops need to know.
+#[derive(Debug, Clone)]
+pub struct PlantSetup {
+    /// The plant configuration (models and `[runtime]`).
+    pub config: PlantConfig,
+    /// Coupling predictor of both steppers.
+    pub coupling: Coupling,
+    /// The built-in driver (and the default vehicle speed in bus mode).
+    pub scenario: Scenario,
+    /// Driver source of the EPAS loop.
+    pub driver: DriverMode,
+    /// Bus service-name prefix.
+    pub bus_prefix: String,
+}
+
+impl PlantSetup {
+    /// Default config's setup for `scenario`, ZOH, scenario driver, the config's bus prefix.
+    pub fn new(config: PlantConfig, scenario: Scenario) -> Self {
+        let bus_prefix = config.runtime.bus_prefix.clone();
+        let coupling = config.runtime.coupling();
+        Self {
+            config,
+            coupling,
+            scenario,
+            driver: DriverMode::Scenario,
+            bus_prefix,
+        }
+    }
+    fn node_name(&self, role: &str) -> String {
+        format!("{}-{role}", self.bus_prefix.replace('/', "-"))
+    }
+    fn dt1(&self) -> f64 {
+        // Exactly as run_jacobi: `dt1_us as f64 * 1e-6`.
+        self.config.runtime.period_us as f64 * 1e-6
+    }
+    fn dt2(&self) -> f64 {
+        self.config.runtime.chassis_period_us as f64 * 1e-6
+    }
+}
+
+/// Called by the EPAS loop after every model step with the step stamp (`k+1`) and the output.
+/// Must not allocate (e.g. push into a `Vec` with reserved capacity).
+pub type EpasObserver = Box<dyn FnMut(u64, &EpasOutput) + Send>;
+
+fn f64_store(a: &AtomicU64, v: f64) {
+    a.store(v.to_bits(), Ordering::Relaxed);
+}
+fn f64_load(a: &AtomicU64) -> f64 {
+    f64::from_bits(a.load(Ordering::Relaxed))
+}
+
+/// Live counters of the EPAS loop (relaxed atomics, written by the loop, read by anyone).
+#[derive(Debug, Default)]
+pub struct EpasCounters {
+    /// Stamp of the newest EPAS state (model steps done).
+    pub model_step: AtomicU64,
+    /// Macro boundaries processed.
+    pub boundaries: AtomicU64,
+    /// Boundaries with a fresh chassis state.
+    pub fresh_chassis: AtomicU64,
+    /// Boundaries without one (tie-rod force held), whole run.
+    pub stale_chassis_total: AtomicU64,
+    /// Current run of consecutive stale boundaries.
+    pub stale_consecutive: AtomicU64,
+    /// Longest run of consecutive stale boundaries.
+    pub stale_consecutive_max: AtomicU64,
+    /// Current fault bits ([`fault`]).
+    pub fault_bits: AtomicU64,
+    /// Times the staleness fault was raised.
+    pub stale_fault_raised: AtomicU64,
+    /// Times it cleared.
+    pub stale_fault_cleared: AtomicU64,
+    /// Sum of the power-bond energy residuals over fresh boundaries, J (f64 bits).
+    pub energy_residual: AtomicU64,
+    /// Sum of their absolute values, J (f64 bits).
+    pub energy_residual_abs: AtomicU64,
+    /// Published values that had to be clamped.
+    pub clamped: AtomicU64,
+    /// Extra model steps run by late ticks (skipped periods caught up).
+    pub catch_up_steps: AtomicU64,
+    /// Timer overruns seen by the closure.
+    pub overruns: AtomicU64,
+    /// Largest lag of the model behind the grid, steps.
+    pub max_lag: AtomicU64,
+    /// New driver commands seen (bus mode).
+    pub driver_commands: AtomicU64,
+    /// The tie-rod force the EPAS is holding/using, N (f64 bits).
+    pub tie_rod_force: AtomicU64,
+    /// Monotonic time of EPAS step 0, ns.
+    pub grid_start_ns: AtomicU64,
+}
+
+/// A snapshot of [`EpasCounters`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct EpasPlantSummary {
+    pub model_step: u64,
+    pub boundaries: u64,
+    pub fresh_chassis: u64,
+    pub stale_chassis_steps: u64,
+    pub stale_consecutive: u64,
+    pub stale_consecutive_max: u64,
+    pub fault_bits: u64,
+    pub stale_fault_raised: u64,
+    pub stale_fault_cleared: u64,
+    pub energy_residual_j: f64,
+    pub energy_residual_abs_j: f64,
+    pub clamped: u64,
+    pub catch_up_steps: u64,
+    pub max_lag_steps: u64,
+    pub driver_commands: u64,
+    pub tie_rod_force_n: f64,
+}
+
+impl EpasCounters {
+    /// Reads every counter.
+    pub fn snapshot(&self) -> EpasPlantSummary {
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        EpasPlantSummary {
+            model_step: l(&self.model_step),
+            boundaries: l(&self.boundaries),
+            fresh_chassis: l(&self.fresh_chassis),
+            stale_chassis_steps: l(&self.stale_chassis_total),
+            stale_consecutive: l(&self.stale_consecutive),
+            stale_consecutive_max: l(&self.stale_consecutive_max),
+            fault_bits: l(&self.fault_bits),
+            stale_fault_raised: l(&self.stale_fault_raised),
+            stale_fault_cleared: l(&self.stale_fault_cleared),
+            energy_residual_j: f64_load(&self.energy_residual),
+            energy_residual_abs_j: f64_load(&self.energy_residual_abs),
+            clamped: l(&self.clamped),
+            catch_up_steps: l(&self.catch_up_steps),
+            max_lag_steps: l(&self.max_lag),
+            driver_commands: l(&self.driver_commands),
+            tie_rod_force_n: f64_load(&self.tie_rod_force),
+        }
+    }
+}
+
+/// Live counters of the chassis loop.
+#[derive(Debug, Default)]
+pub struct ChassisCounters {
+    /// Step of the first chassis tick (non-zero after joining a running EPAS).
+    pub first_step: AtomicU64,
+    /// Stamp of the newest chassis state published.
+    pub model_step: AtomicU64,
+    /// Macro steps computed.
+    pub macro_steps: AtomicU64,
+    /// Ticks on which the EPAS boundary value of the step was not there in time.
+    pub input_waits: AtomicU64,
+    /// Macro steps skipped because their EPAS input had been overwritten.
+    pub lost_steps: AtomicU64,
+    /// Published values that had to be clamped.
+    pub clamped: AtomicU64,
+    /// Timer overruns seen by the closure.
+    pub overruns: AtomicU64,
+}
+
+/// A snapshot of [`ChassisCounters`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ChassisPlantSummary {
+    pub first_step: u64,
+    pub model_step: u64,
+    pub macro_steps: u64,
+    pub input_waits: u64,
+    pub lost_steps: u64,
+    pub clamped: u64,
+}
+
+impl ChassisCounters {
+    /// Reads every counter.
+    pub fn snapshot(&self) -> ChassisPlantSummary {
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        ChassisPlantSummary {
+            first_step: l(&self.first_step),
+            model_step: l(&self.model_step),
+            macro_steps: l(&self.macro_steps),
+            input_waits: l(&self.input_waits),
+            lost_steps: l(&self.lost_steps),
+            clamped: l(&self.clamped),
+        }
+    }
+}
+
+/// Clamps `v` into `[-lim, lim]`; non-finite becomes 0. Sets `flag` when it changed anything.
+#[inline]
+fn clamp_sym(v: f64, lim: f64, flag: &mut bool) -> f64 {
+    clamp_range(v, -lim, lim, flag)
+}
+
+#[inline]
+fn clamp_range(v: f64, lo: f64, hi: f64, flag: &mut bool) -> f64 {
+    if !v.is_finite() {
+        *flag = true;
+        0.0
+    } else if v < lo {
+        *flag = true;
+        lo
+    } else if v > hi {
+        *flag = true;
+        hi
+    } else {
+        v
+    }
+}
+
+/// Physical bounds of what is published (well beyond any real value, so a correct run is never
+/// clamped; they stop a diverged model from publishing garbage).
+mod limits {
+    pub const SWA: f64 = 20.0; // rad (~3 turns either way)
+    pub const SWA_RATE: f64 = 100.0; // rad/s
+    pub const TORQUE: f64 = 200.0; // N m (torsion bar, motor)
+    pub const RACK_POSITION: f64 = 0.2; // m
+    pub const RACK_VELOCITY: f64 = 5.0; // m/s
+    pub const FORCE: f64 = 1e5; // N (rack, tie rod)
+    pub const MOTOR_SPEED: f64 = 1e4; // rad/s
+    pub const SPEED: f64 = 100.0; // m/s
+    pub const YAW_RATE: f64 = 10.0; // rad/s
+    pub const LAT_VEL: f64 = 50.0; // m/s
+    pub const LAT_ACC: f64 = 100.0; // m/s^2
+    pub const WHEEL_ANGLE: f64 = 1.5; // rad
+    pub const DRIVER_TORQUE: f64 = 50.0; // N m
+    pub const EXTERNAL_REQUEST: f64 = 10.0; // N m
+}
+
+fn epas_payload(
+    step: u64,
+    out: &EpasOutput,
+    motor_torque: f64,
+    speed: f64,
+    flag: &mut bool,
+) -> EpasStatePayload {
+    use limits::*;
+    EpasStatePayload {
+        step,
+        seq: 0,
+        swa: clamp_sym(out.swa, SWA, flag),
+        swa_rate: clamp_sym(out.swa_rate, SWA_RATE, flag),
+        torsion_bar_torque: clamp_sym(out.torsion_bar_torque, TORQUE, flag),
+        rack_position: clamp_sym(out.rack_position, RACK_POSITION, flag),
+        rack_velocity: clamp_sym(out.rack_velocity, RACK_VELOCITY, flag),
+        rack_force: clamp_sym(out.rack_force, FORCE, flag),
+        motor_speed: clamp_sym(out.motor_speed, MOTOR_SPEED, flag),
+        motor_torque: clamp_sym(motor_torque, TORQUE, flag),
+        source_rx_time_ns: 0,
+        vehicle_speed: clamp_range(speed, 0.0, SPEED, flag),
+        boundary_step: 0,
+        boundary_rack_velocity: 0.0,
+        boundary_vehicle_speed: 0.0,
+        flags: 0,
+    }
+}
+
+fn chassis_payload(
+    step: u64,
+    out: &ChassisOutput,
+    energy: f64,
+    flag: &mut bool,
+) -> ChassisStatePayload {
+    use limits::*;
+    ChassisStatePayload {
+        step,
+        seq: 0,
+        tie_rod_force: clamp_sym(out.tie_rod_force, FORCE, flag),
+        yaw_rate: clamp_sym(out.yaw_rate, YAW_RATE, flag),
+        lateral_velocity: clamp_sym(out.lateral_velocity, LAT_VEL, flag),
+        lateral_acceleration: clamp_sym(out.lateral_acceleration, LAT_ACC, flag),
+        road_wheel_angle_left: clamp_sym(out.road_wheel_angle_left, WHEEL_ANGLE, flag),
+        road_wheel_angle_right: clamp_sym(out.road_wheel_angle_right, WHEEL_ANGLE, flag),
+        rack_position: clamp_sym(out.rack_position, RACK_POSITION, flag),
+        vehicle_speed: 0.0,
+        // A non-finite energy would poison the residual sums: publish 0 and flag.
+        power_bond_energy: clamp_sym(energy, 1e6, flag),
+        epas_boundary_step: 0,
+        overruns: 0,
+        lost_steps: 0,
+        flags: 0,
+    }
+}
+
+/// Spawns the EPAS loop. `spec` is usually `config.runtime.epas_loop_spec()`; its
+/// `start_at_ns` is the grid start (set to 100 ms from now when `None`), `first_step` must be 0.
+/// Returns the loop, its stats receiver (for the reporter) and its live counters.
+pub fn spawn_epas(
+    setup: &PlantSetup,
+    mut spec: LoopSpec,
+    observer: Option<EpasObserver>,
+) -> std::io::Result<(LoopHandle, StatsReceiver, Arc<EpasCounters>)> {
+    let grid_start = *spec
+        .start_at_ns
+        .get_or_insert_with(|| monotonic_now_ns() + 100_000_000);
+    spec.first_step = 0;
+    let counters = Arc::new(EpasCounters::default());
+    counters.grid_start_ns.store(grid_start, Ordering::Relaxed);
+    let c = counters.clone();
+    let setup = setup.clone();
+    let period_ns = spec.period_ns;
+    let (h, rx) = spawn_loop(spec, move |_status| {
+        epas_tick_fn(setup, c, grid_start, period_ns, observer)
+    })?;
+    Ok((h, rx, counters))
+}
+
+fn epas_tick_fn(
+    setup: PlantSetup,
+    c: Arc<EpasCounters>,
+    grid_start: u64,
+    period_ns: u64,
+    mut observer: Option<EpasObserver>,
+) -> Result<impl FnMut(&Tick) -> Control, BusError> {
+    let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("epas"))?;
+    let mut state_w = bus.writer::<EpasStatePayload>()?;
+    let mut status_w = bus.writer::<PlantStatusPayload>()?;
+    let mut chassis_r = bus.reader::<ChassisStatePayload>()?;
+    let driver_r = bus.reader::<DriverCommand>()?;
+
+    let rt = &setup.config.runtime;
+    let n = rt.chassis_ratio().max(1);
+    let stale_limit = rt.chassis_stale_steps.max(1);
+    let dt1 = setup.dt1();
+    let dt2 = setup.dt2();
+    let mut stepper = EpasStepper::new(&setup.config, setup.coupling, dt1, dt2);
+    let initial_force = Chassis::new(&setup.config.chassis).output().tie_rod_force;
+    let scenario = setup.scenario.clone();
+    let scenario_steps = ((scenario.duration_s * 1e6 / rt.period_us as f64).round() as u64).max(1);
+    let scenario_speed = scenario.vehicle_speed();
+    let driver_mode = setup.driver;
+    let pid = std::process::id() as u64;
+
+    // State 0, published before the first tick: the chassis' step 0 reads its boundary value.
+    let out0 = stepper.output();
+    let mut clamped = false;
+    let mut payload = epas_payload(0, &out0, 0.0, scenario_speed, &mut clamped);
+    payload.boundary_step = 0;
+    payload.boundary_rack_velocity = payload.rack_velocity;
+    payload.boundary_vehicle_speed = payload.vehicle_speed;
+    state_w.publish(payload);
+    let mut status = PlantStatusPayload {
+        step: 0,
+        mode: mode::INIT,
+        grid_start_ns: grid_start,
+        period_ns,
+        chassis_ratio: n,
+        epas_pid: pid,
+        ..PlantStatusPayload::default()
+    };
+    status_w.publish(status);
+    status.mode = match driver_mode {
+        DriverMode::Scenario => mode::SCENARIO,
+        DriverMode::Bus => mode::BUS,
+    };
+
+    let mut km: u64 = 0; // stamp of the current state = next model step to compute
+    let mut boundary_step = 0u64;
+    let mut boundary_v = payload.boundary_rack_velocity;
+    let mut boundary_speed = payload.boundary_vehicle_speed;
+    let mut last_force = initial_force;
+    let mut macro_energy = 0.0f64;
+    let mut stale_consecutive = 0u64;
+    let mut stale_total = 0u64;
+    let mut stale_max = 0u64;
+    let mut faults: u32 = 0;
+    let mut residual_sum = 0.0f64;
+    let mut residual_abs = 0.0f64;
+    let mut overruns = 0u64;
+    let mut chassis_overruns = 0u64;
+    let mut ticks = 0u64;
+    let mut clamp_count = 0u64;
+    let mut last_cmd_seq = 0u64;
+    let mut last_cmd_km = 0u64;
+    let mut cmd_count = 0u64;
+    let mut max_lag = 0u64;
+    f64_store(&c.tie_rod_force, last_force);
+
+    Ok(move |t: &Tick| {
+        ticks += 1;
+        if t.skipped > 0 {
+            overruns += 1;
+        }
+        // Driver input of this tick (bus mode): the newest command, sanitised.
+        let mut rx_time = 0u64;
+        let mut bus_driver = DriverSample {
+            vehicle_speed: scenario_speed,
+            ..DriverSample::default()
+        };
+        if driver_mode == DriverMode::Bus {
+            let cmd = driver_r.read();
+            if cmd.seq != 0 {
+                if cmd.seq != last_cmd_seq {
+                    last_cmd_seq = cmd.seq;
+                    last_cmd_km = km;
+                    cmd_count += 1;
+                }
+                let mut f = false;
+                bus_driver.steering_torque =
+                    clamp_sym(cmd.steering_torque, limits::DRIVER_TORQUE, &mut f);
+                bus_driver.external_request =
+                    clamp_sym(cmd.external_request, limits::EXTERNAL_REQUEST, &mut f);
+                bus_driver.external_enable = cmd.external_enable != 0;
+                if cmd.speed_override_valid != 0 && cmd.vehicle_speed_override.is_finite() {
+                    bus_driver.vehicle_speed =
+                        clamp_range(cmd.vehicle_speed_override, 0.0, limits::SPEED, &mut f);
+                }
+                rx_time = cmd.rx_time_ns;
+            }
+            if cmd.seq == 0 || km.saturating_sub(last_cmd_km) > DRIVER_STALE_STEPS {
+                faults |= fault::DRIVER_STALE;
+            } else {
+                faults &= !fault::DRIVER_STALE;
+            }
+        }
+
+        let mut steps = 0u64;
+        let mut out = stepper.output();
+        let mut speed = boundary_speed;
+        while km <= t.step && steps < MAX_MODEL_STEPS_PER_TICK {
+            let j = km % n;
+            // Sample the chassis topic every step, accepting stamps up to the next boundary
+            // (`ceil(km / n)`): the blackboard keeps only the newest value, and the chassis
+            // publishes stamp m+1 at the very instant boundary m needs stamp m, so stamp m must
+            // be picked up during the ticks before its boundary. At the boundary itself only
+            // stamps <= m are accepted (a newer one waits in `read_at`'s look-ahead).
+            let held = chassis_r.read_at(km.div_ceil(n));
+            if j == 0 {
+                // Macro boundary m: exchange with the chassis.
+                let m = km / n;
+                if m == 0 {
+                    residual_sum += stepper.on_boundary(initial_force, 0.0);
+                } else {
+                    let fresh = held.filter(|p| p.step == m);
+                    if let Some(p) = fresh {
+                        chassis_overruns = p.overruns;
+                        let mut f = false;
+                        let force = clamp_sym(p.tie_rod_force, limits::FORCE, &mut f);
+                        if f {
+                            faults |= fault::CHASSIS_CLAMPED;
+                        }
+                        let r = stepper.on_boundary(force, p.power_bond_energy);
+                        if r.is_finite() {
+                            residual_sum += r;
+                            residual_abs += r.abs();
+                        }
+                        last_force = force;
+                        stale_consecutive = 0;
+                        if faults & fault::CHASSIS_STALE != 0 {
+                            faults &= !fault::CHASSIS_STALE;
+                            c.stale_fault_cleared.fetch_add(1, Ordering::Relaxed);
+                        }
+                        c.fresh_chassis.fetch_add(1, Ordering::Relaxed);
+                    } else {
+                        // Hold the last force; its residual is zero by construction (no
+                        // energy correction from a step that did not happen).
+                        stepper.on_boundary(last_force, macro_energy);
+                        stale_total += 1;
+                        stale_consecutive += 1;
+                        stale_max = stale_max.max(stale_consecutive);
+                        if stale_consecutive >= stale_limit && faults & fault::CHASSIS_STALE == 0 {
+                            faults |= fault::CHASSIS_STALE;
+                            c.stale_fault_raised.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                }
+                macro_energy = 0.0;
+                c.boundaries.fetch_add(1, Ordering::Relaxed);
+            }
+            let driver = match driver_mode {
+                // Exactly run_jacobi's instant: `(k) as f64 * dt1`.
+                DriverMode::Scenario => scenario.sample((km % scenario_steps) as f64 * dt1),
+                DriverMode::Bus => bus_driver,
+            };
+            let (o, force) = stepper.tick(j as usize, &driver);
+            macro_energy += force * o.rack_velocity * dt1;
+            out = o;
+            speed = driver.vehicle_speed;
+            km += 1;
+            if km.is_multiple_of(n) {
+                boundary_step = km;
+                let mut f = false;
+                boundary_v = clamp_sym(o.rack_velocity, limits::RACK_VELOCITY, &mut f);
+                boundary_speed = clamp_range(speed, 0.0, limits::SPEED, &mut f);
+            }
+            if let Some(obs) = observer.as_mut() {
+                obs(km, &o);
+            }
+            steps += 1;
+        }
+        if steps > 1 {
+            c.catch_up_steps.fetch_add(steps - 1, Ordering::Relaxed);
+        }
+        let lag = (t.step + 1).saturating_sub(km);
+        max_lag = max_lag.max(lag);
+        if lag > 0 {
+            faults |= fault::MODEL_LAG;
+        } else {
+            faults &= !fault::MODEL_LAG;
+        }
+
+        let mut f = false;
+        let motor_torque = stepper.plant.controller.terms().motor_torque;
+        let mut p = epas_payload(km, &out, motor_torque, speed, &mut f);
+        p.source_rx_time_ns = rx_time;
+        p.boundary_step = boundary_step;
+        p.boundary_rack_velocity = boundary_v;
+        p.boundary_vehicle_speed = boundary_speed;
+        if f {
+            faults |= fault::EPAS_CLAMPED;
+            clamp_count += 1;
+            p.flags = 1;
+        }
+        state_w.publish(p);
+
+        status.step = km;
+        status.fault_bits = faults;
+        status.epas_overruns = overruns;
+        status.chassis_overruns = chassis_overruns;
+        status.stale_chassis_steps = stale_consecutive;
+        status.stale_chassis_total = stale_total;
+        status.epas_ticks = ticks;
+        status.energy_residual = residual_sum;
+        status_w.publish(status);
+
+        let r = Ordering::Relaxed;
+        c.model_step.store(km, r);
+        c.stale_chassis_total.store(stale_total, r);
+        c.stale_consecutive.store(stale_consecutive, r);
+        c.stale_consecutive_max.store(stale_max, r);
+        c.fault_bits.store(faults as u64, r);
+        f64_store(&c.energy_residual, residual_sum);
+        f64_store(&c.energy_residual_abs, residual_abs);
+        f64_store(&c.tie_rod_force, last_force);
+        c.clamped.store(clamp_count, r);
+        c.overruns.store(overruns, r);
+        c.max_lag.store(max_lag, r);
+        c.driver_commands.store(cmd_count, r);
+        Control::Continue
+    })
+}
+
+/// Where the chassis loop's step grid starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChassisStart {
+    /// Monotonic time of the chassis' first tick, ns (on the EPAS grid).
+    pub start_ns: u64,
+    /// The first tick's chassis step (`(start_ns - grid_start) / dt2`).
+    pub first_step: u64,
+}
+
+impl ChassisStart {
+    /// Step 0 at the grid start (both loops started together).
+    pub fn at_grid(grid_start_ns: u64) -> Self {
+        Self {
+            start_ns: grid_start_ns,
+            first_step: 0,
+        }
+    }
+
+    /// The next chassis step on the grid starting at `grid_start_ns` that is at least `margin`
+    /// from now.
+    pub fn join_grid(grid_start_ns: u64, chassis_period_ns: u64, margin: Duration) -> Self {
+        let earliest = monotonic_now_ns() + margin.as_nanos() as u64;
+        if earliest <= grid_start_ns {
+            return Self::at_grid(grid_start_ns);
+        }
+        let j = (earliest - grid_start_ns).div_ceil(chassis_period_ns);
+        Self {
+            start_ns: grid_start_ns + j * chassis_period_ns,
+            first_step: j,
+        }
+    }
+}
+
+/// Waits (up to `timeout`) for a running EPAS on the bus (its status advancing) and returns the
+/// chassis start that joins its grid: a restarted chassis picks up at the current step.
+pub fn align_to_epas(setup: &PlantSetup, timeout: Duration) -> Result<ChassisStart, String> {
+    let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis-align"))
+        .map_err(|e| e.to_string())?;
+    let status = bus
+        .reader::<PlantStatusPayload>()
+        .map_err(|e| e.to_string())?;
+    let deadline = Instant::now() + timeout;
+    let mut first: Option<PlantStatusPayload> = None;
+    loop {
+        let s = status.read();
+        if s.seq != 0 {
+            match first {
+                None => first = Some(s),
+                Some(f) if s.seq != f.seq && s.grid_start_ns == f.grid_start_ns => {
+                    let rt = &setup.config.runtime;
+                    if s.period_ns != rt.period_ns() || s.chassis_ratio != rt.chassis_ratio() {
+                        return Err(format!(
+                            "the EPAS on bus `{}` runs period {} ns x {} per chassis step, this \
+                             chassis is configured for {} ns x {}",
+                            setup.bus_prefix,
+                            s.period_ns,
+                            s.chassis_ratio,
+                            rt.period_ns(),
+                            rt.chassis_ratio()
+                        ));
+                    }
+                    return Ok(ChassisStart::join_grid(
+                        s.grid_start_ns,
+                        rt.chassis_period_ns(),
+                        Duration::from_millis(100),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+        if Instant::now() > deadline {
+            return Err(format!(
+                "no running EPAS on bus `{}` within {:.1} s (start `steerplant run --role epas` \
+                 first)",
+                setup.bus_prefix,
+                timeout.as_secs_f64()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Spawns the chassis loop on the grid given by `start` (`spec` is usually
+/// `config.runtime.chassis_loop_spec()`; its start fields are overwritten).
+pub fn spawn_chassis(
+    setup: &PlantSetup,
+    mut spec: LoopSpec,
+    start: ChassisStart,
+) -> std::io::Result<(LoopHandle, StatsReceiver, Arc<ChassisCounters>)> {
+    spec.start_at_ns = Some(start.start_ns);
+    spec.first_step = start.first_step;
+    let counters = Arc::new(ChassisCounters::default());
+    counters
+        .first_step
+        .store(start.first_step, Ordering::Relaxed);
+    let c = counters.clone();
+    let setup = setup.clone();
+    let (h, rx) = spawn_loop(spec, move |_status| {
+        chassis_tick_fn(setup, c, start.first_step)
+    })?;
+    Ok((h, rx, counters))
+}
+
+fn chassis_tick_fn(
+    setup: PlantSetup,
+    c: Arc<ChassisCounters>,
+    first_step: u64,
+) -> Result<impl FnMut(&Tick) -> Control, BusError> {
+    let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis"))?;
+    let mut state_w = bus.writer::<ChassisStatePayload>()?;
+    let epas_r = bus.reader::<EpasStatePayload>()?;
+    let n = setup.config.runtime.chassis_ratio().max(1);
+    let mut stepper = ChassisStepper::new(&setup.config, setup.coupling, setup.dt2());
+    let mut jc = first_step; // next macro step to compute
+    let mut computed = 0u64;
+    let mut overruns = 0u64;
+    let mut lost = 0u64;
+    let mut waits = 0u64;
+    let mut clamp_count = 0u64;
+    Ok(move |t: &Tick| {
+        if t.skipped > 0 {
+            overruns += 1;
+        }
+        let mut e = epas_r.read();
+        let mut b = e.boundary_step / n;
+        if jc == t.step && (e.seq == 0 || b < jc) {
+            // The EPAS is a little late with this step's boundary value: wait briefly.
+            let until = t.woke_ns + CHASSIS_INPUT_WAIT_NS;
+            while (e.seq == 0 || b < jc) && monotonic_now_ns() < until {
+                std::hint::spin_loop();
+                e = epas_r.read();
+                b = e.boundary_step / n;
+            }
+        }
+        if e.seq != 0 && b > jc {
+            // Our boundary value was overwritten (we were late), or the first step after
+            // joining a running EPAS: continue from its newest boundary.
+            if computed > 0 {
+                lost += b - jc;
+            }
+            jc = b;
+        }
+        if e.seq != 0 && b == jc {
+            let (out, energy) =
+                stepper.macro_step(e.boundary_rack_velocity, e.boundary_vehicle_speed);
+            jc += 1;
+            computed += 1;
+            let mut f = false;
+            let mut p = chassis_payload(jc, &out, energy, &mut f);
+            p.vehicle_speed = e.boundary_vehicle_speed;
+            p.epas_boundary_step = e.boundary_step;
+            p.overruns = overruns;
+            p.lost_steps = lost;
+            if f {
+                clamp_count += 1;
+                p.flags = 1;
+            }
+            state_w.publish(p);
+        } else {
+            waits += 1;
+        }
+        let r = Ordering::Relaxed;
+        c.model_step.store(jc, r);
+        c.macro_steps.store(computed, r);
+        c.input_waits.store(waits, r);
+        c.lost_steps.store(lost, r);
+        c.clamped.store(clamp_count, r);
+        c.overruns.store(overruns, r);
+        Control::Continue
+    })
+}
+
+/// How [`run_plant`] runs.
+pub struct PlantRunOptions {
+    /// Models, coupling, driver, bus.
+    pub setup: PlantSetup,
+    /// Which loops run here.
+    pub role: Role,
+    /// How long (the loops stop at a period boundary after it, or on SIGINT/SIGTERM).
+    pub duration: Duration,
+    /// Reporter output (.hlog and percentile files); `None`: in memory only.
+    pub out_dir: Option<PathBuf>,
+    /// Comment at the top of the .hlog files.
+    pub comment: String,
+    /// Per-step hook of the EPAS loop (tests).
+    pub observer: Option<EpasObserver>,
+    /// Chassis role: how long to wait for a running EPAS.
+    pub align_timeout: Duration,
+    /// Stops the run early when set (besides signals).
+    pub stop: Arc<AtomicBool>,
+}
+
+impl PlantRunOptions {
+    /// Both loops, `duration`, in memory, no observer.
+    pub fn new(setup: PlantSetup, duration: Duration) -> Self {
+        Self {
+            setup,
+            role: Role::All,
+            duration,
+            out_dir: None,
+            comment: String::new(),
+            observer: None,
+            align_timeout: Duration::from_secs(10),
+            stop: Arc::new(AtomicBool::new(false)),
+        }
+    }
+}
+
+/// What one loop of a plant run measured.
+#[derive(Debug, Clone)]
+pub struct PlantLoopResult {
+    /// The loop's own summary (RT status, counters, allocations).
+    pub summary: LoopSummary,
+    /// Whole-run histograms from the reporter.
+    pub report: LoopReport,
+}
+
+/// Everything a plant run measured.
+#[derive(Debug, Clone)]
+pub struct PlantRunReport {
+    /// Which loops ran.
+    pub role: Role,
+    /// The EPAS loop, when it ran here.
+    pub epas: Option<PlantLoopResult>,
+    /// The chassis loop, when it ran here.
+    pub chassis: Option<PlantLoopResult>,
+    /// EPAS plant counters.
+    pub epas_plant: Option<EpasPlantSummary>,
+    /// Chassis plant counters.
+    pub chassis_plant: Option<ChassisPlantSummary>,
+    /// Allocations in the RT threads after warm-up (process-wide, counting allocator).
+    pub rt_allocations: u64,
+    /// The counting allocator is installed (otherwise `rt_allocations` means nothing).
+    pub allocator_installed: bool,
+    /// Stopped by SIGINT/SIGTERM.
+    pub interrupted: bool,
+    /// Wall time the loops ran, s.
+    pub elapsed_s: f64,
+}
+
+/// Runs the plant's loops for `opts.duration` (or until a signal or `opts.stop`), with the
+/// reporter, and returns what was measured. The caller installs the signal handler.
+pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
+    let setup = opts.setup.clone();
+    let rt = &setup.config.runtime;
+    let io = |e: std::io::Error| e.to_string();
+    let alloc_before = alloc::rt_allocations();
+    let mut stop_flags = Vec::new();
+    let mut loops: Vec<(String, StatsReceiver)> = Vec::new();
+    let mut epas = None;
+    let mut chassis = None;
+
+    let start = match opts.role {
+        Role::Chassis => align_to_epas(&setup, opts.align_timeout)?,
+        _ => ChassisStart::at_grid(monotonic_now_ns() + 150_000_000),
+    };
+    let reporter_start = Instant::now();
+    if opts.role.has_epas() {
+        let mut spec = rt.epas_loop_spec();
+        spec.start_at_ns = Some(start.start_ns);
+        stop_flags.push(spec.stop.clone());
+        let (h, rx, c) = spawn_epas(&setup, spec, opts.observer.take()).map_err(io)?;
+        loops.push(("epas".into(), rx));
+        epas = Some((h, c));
+    }
+    if opts.role.has_chassis() {
+        let spec = rt.chassis_loop_spec();
+        stop_flags.push(spec.stop.clone());
+        let (h, rx, c) = spawn_chassis(&setup, spec, start).map_err(io)?;
+        loops.push(("chassis".into(), rx));
+        chassis = Some((h, c));
+    }
+    let reporter = spawn_reporter(
+        ReporterConfig {
+            out_dir: opts.out_dir.clone(),
+            comment: opts.comment.clone(),
+            ..ReporterConfig::default()
+        },
+        loops,
+    )
+    .map_err(io)?;
+
+    // Run from the grid start for `duration`.
+    let end_ns = start.start_ns + opts.duration.as_nanos() as u64;
+    let mut interrupted = false;
+    loop {
+        if signal::stop_requested() {
+            interrupted = true;
+            break;
+        }
+        let finished = epas.as_ref().is_some_and(|(h, _)| h.is_finished())
+            || chassis.as_ref().is_some_and(|(h, _)| h.is_finished());
+        if monotonic_now_ns() >= end_ns || opts.stop.load(Ordering::Acquire) || finished {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for f in &stop_flags {
+        f.store(true, Ordering::Release);
+    }
+    let epas_res = epas.map(|(h, c)| (h.join(), c));
+    let chassis_res = chassis.map(|(h, c)| (h.join(), c));
+    let elapsed_s = reporter_start.elapsed().as_secs_f64();
+    let reports = reporter.finish().map_err(io)?;
+    let find = |name: &str| reports.iter().find(|r| r.name == name).cloned();
+
+    let mut out = PlantRunReport {
+        role: opts.role,
+        epas: None,
+        chassis: None,
+        epas_plant: None,
+        chassis_plant: None,
+        rt_allocations: alloc::rt_allocations() - alloc_before,
+        allocator_installed: alloc::is_installed(),
+        interrupted,
+        elapsed_s,
+    };
+    if let Some((r, c)) = epas_res {
+        let summary = r?;
+        out.epas = Some(PlantLoopResult {
+            summary,
+            report: find("epas").ok_or("no EPAS report")?,
+        });
+        out.epas_plant = Some(c.snapshot());
+    }
+    if let Some((r, c)) = chassis_res {
+        let summary = r?;
+        out.chassis = Some(PlantLoopResult {
+            summary,
+            report: find("chassis").ok_or("no chassis report")?,
+        });
+        out.chassis_plant = Some(c.snapshot());
+    }
+    Ok(out)
+}

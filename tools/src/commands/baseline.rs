@@ -1,0 +1,64 @@
+//! `steerplant baseline`: the platform's latency floor, cyclictest at the EPAS loop's interval,
+//! priority and core, so the loops' wake-up latency can be read beside it.
+
+use anyhow::{bail, Result};
+use rt_core::config::PlantConfig;
+use rt_core::runtime::baseline::{run_cyclictest, BaselineError, CyclictestResult, CyclictestSpec};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct BaselineArgs {
+    /// Measuring time, s (whole seconds, at least 1).
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Write the figures (ns) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// cyclictest's spec for the EPAS loop of `config`, `duration_s` rounded up to whole seconds.
+pub fn spec_for(config: &PlantConfig, duration_s: f64) -> CyclictestSpec {
+    let rt = &config.runtime;
+    CyclictestSpec::new(
+        rt.period_us,
+        rt.epas_priority,
+        rt.epas_core,
+        duration_s.ceil().max(1.0) as u64,
+    )
+}
+
+/// Prints cyclictest's figures, µs.
+pub fn print_cyclictest(b: &CyclictestResult) {
+    let us = |v: u64| v as f64 / 1000.0;
+    println!(
+        "cyclictest: {} samples, p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us \
+         (min {:.1}, avg {:.1}, overflows {})",
+        b.count,
+        us(b.p50_ns),
+        us(b.p99_ns),
+        us(b.p999_ns),
+        us(b.max_ns),
+        us(b.min_ns),
+        us(b.avg_ns),
+        b.overflows
+    );
+}
+
+pub fn run(config: &PlantConfig, args: &BaselineArgs) -> Result<()> {
+    let spec = spec_for(config, args.duration);
+    println!(
+        "cyclictest -m -p {} -a {} -t1 -i {} -D {} (the EPAS loop's priority, core and interval)",
+        spec.priority, spec.core, spec.interval_us, spec.duration_s
+    );
+    match run_cyclictest(&spec) {
+        Ok(b) => {
+            print_cyclictest(&b);
+            if let Some(p) = &args.json {
+                std::fs::write(p, serde_json::to_string_pretty(&b)?)?;
+            }
+            Ok(())
+        }
+        Err(e @ BaselineError::NotInstalled) => bail!("{e}"),
+        Err(e) => bail!("baseline: {e}"),
+    }
+}
