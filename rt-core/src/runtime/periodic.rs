@@ -21,6 +21,24 @@ use super::timer::{monotonic_now_ns, MonotonicClock, PeriodicTimer, Tick};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+thread_local! {
+    static WAITED_NS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// Called from a tick closure: `ns` of this tick were spent waiting for a peer (e.g. the
+/// chassis spinning briefly for a late EPAS value), not computing. The loop subtracts them from
+/// the tick's compute time, so the compute histogram and budget judge the model alone.
+/// Allocation-free (a `const` thread-local).
+#[inline]
+pub fn note_wait_ns(ns: u64) {
+    WAITED_NS.with(|w| w.set(w.get() + ns));
+}
+
+#[inline]
+fn take_waited_ns() -> u64 {
+    WAITED_NS.with(|w| w.replace(0))
+}
+
 /// What the per-tick closure tells the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
@@ -165,7 +183,11 @@ where
             let tick = timer.wait();
             let ctl = tick_fn(&tick);
             let end = timer.now_ns();
-            stats.record(&tick, end.saturating_sub(tick.woke_ns));
+            let waited = take_waited_ns();
+            stats.record(
+                &tick,
+                end.saturating_sub(tick.woke_ns).saturating_sub(waited),
+            );
             stats.maybe_handoff(end);
             last_step = tick.step;
             n += 1;

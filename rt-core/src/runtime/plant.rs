@@ -34,7 +34,7 @@
 //! allocation, lock, logging or I/O. Published values are clamped to physical ranges (never NaN)
 //! and flagged ([`fault::EPAS_CLAMPED`], [`fault::CHASSIS_CLAMPED`]).
 
-use super::periodic::{spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
+use super::periodic::{note_wait_ns, spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
 use super::reporter::{spawn_reporter, LoopReport, ReporterConfig};
 use super::stats::StatsReceiver;
 use super::timer::{monotonic_now_ns, Tick};
@@ -288,6 +288,8 @@ pub struct ChassisCounters {
     pub input_waits: AtomicU64,
     /// Macro steps skipped because their EPAS input had been overwritten.
     pub lost_steps: AtomicU64,
+    /// Time spent waiting for late EPAS boundary values, ns (excluded from compute).
+    pub wait_ns: AtomicU64,
     /// Published values that had to be clamped.
     pub clamped: AtomicU64,
     /// Timer overruns seen by the closure.
@@ -302,6 +304,7 @@ pub struct ChassisPlantSummary {
     pub macro_steps: u64,
     pub input_waits: u64,
     pub lost_steps: u64,
+    pub wait_ns: u64,
     pub clamped: u64,
 }
 
@@ -315,6 +318,7 @@ impl ChassisCounters {
             macro_steps: l(&self.macro_steps),
             input_waits: l(&self.input_waits),
             lost_steps: l(&self.lost_steps),
+            wait_ns: l(&self.wait_ns),
             clamped: l(&self.clamped),
         }
     }
@@ -801,12 +805,18 @@ fn chassis_tick_fn(
         let mut b = e.boundary_step / n;
         if jc == t.step && (e.seq == 0 || b < jc) {
             // The EPAS is a little late with this step's boundary value: wait briefly.
+            let t0 = monotonic_now_ns();
             let until = t.woke_ns + CHASSIS_INPUT_WAIT_NS;
-            while (e.seq == 0 || b < jc) && monotonic_now_ns() < until {
+            let mut now = t0;
+            while (e.seq == 0 || b < jc) && now < until {
                 std::hint::spin_loop();
                 e = epas_r.read();
                 b = e.boundary_step / n;
+                now = monotonic_now_ns();
             }
+            // Waiting is not compute (the histogram and the budget judge the model).
+            note_wait_ns(now - t0);
+            c.wait_ns.fetch_add(now - t0, Ordering::Relaxed);
         }
         if e.seq != 0 && b > jc {
             // Our boundary value was overwritten (we were late), or the first step after

@@ -255,8 +255,13 @@ fn print_summary(
     }
     if let Some(c) = &r.chassis_plant {
         println!(
-            "chassis plant: first step {}, macro steps {}, input waits {}, lost steps {}",
-            c.first_step, c.macro_steps, c.input_waits, c.lost_steps
+            "chassis plant: first step {}, macro steps {}, input waits {} ({:.1} us waiting for \
+             late EPAS boundaries, not counted as compute), lost steps {}",
+            c.first_step,
+            c.macro_steps,
+            c.input_waits,
+            c.wait_ns as f64 / 1e3,
+            c.lost_steps
         );
     }
     println!(

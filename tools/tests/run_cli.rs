@@ -1,0 +1,286 @@
+//! `steerplant run` as a process (issue 4):
+//! - SIGTERM stops it at a period boundary, it flushes the reports and exits 0;
+//! - `--role epas` and `--role chassis` as separate processes: the chassis killed with
+//!   `kill -9` -> the EPAS keeps ticking and raises the staleness fault; a restarted chassis
+//!   joins the running grid (after the bus cleaned the dead node) and the fault clears.
+
+use rt_core::bus::{Bus, PlantStatusPayload};
+use rt_core::runtime::plant::fault;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_steerplant")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("run_cli-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn prefix(name: &str) -> String {
+    format!("sp-cli-{}-{name}", std::process::id())
+}
+
+fn spawn(args: &[&str], log: &Path) -> Child {
+    Command::new(exe())
+        .args(args)
+        .stdout(std::fs::File::create(log.with_extension("out")).unwrap())
+        .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawning steerplant")
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill {sig}");
+}
+
+fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            panic!("process {} did not exit within {timeout:?}", child.id());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let end = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < end, "timed out waiting for: {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+fn logs(dir: &Path) -> String {
+    let mut s = String::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if matches!(p.extension().and_then(|x| x.to_str()), Some("out" | "err")) {
+            s += &format!(
+                "--- {}\n{}\n",
+                p.display(),
+                std::fs::read_to_string(&p).unwrap_or_default()
+            );
+        }
+    }
+    s
+}
+
+#[test]
+fn run_sigterm_exits_0_with_reports() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("sigterm");
+    let json = dir.join("run.json");
+    let out = dir.join("out");
+    let p = prefix("term");
+    let mut child = spawn(
+        &[
+            "run",
+            "--duration",
+            "30",
+            "--json",
+            json.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--bus-prefix",
+            &p,
+        ],
+        &dir.join("run"),
+    );
+    std::thread::sleep(Duration::from_millis(2000));
+    signal(&child, "-TERM");
+    let st = wait_exit(&mut child, Duration::from_secs(10));
+    assert!(st.success(), "exit {st:?}\n{}", logs(&dir));
+    let j = read_json(&json);
+    for k in ["kernel", "preempt_rt", "sched_fifo"] {
+        assert!(j["platform"].get(k).is_some(), "platform.{k}");
+    }
+    for l in ["epas", "chassis"] {
+        for k in ["ticks", "overruns"] {
+            assert!(j[l][k].is_u64(), "{l}.{k}");
+        }
+        for h in ["wakeup_ns", "compute_ns"] {
+            for q in ["p50", "p99", "p999", "max"] {
+                assert!(j[l][h][q].is_u64(), "{l}.{h}.{q}");
+            }
+        }
+    }
+    assert_eq!(j["interrupted"], true);
+    assert_eq!(j["rt_allocations"], 0, "allocations in RT threads");
+    assert_eq!(j["allocator_installed"], true);
+    let ticks = j["epas"]["ticks"].as_u64().unwrap();
+    assert!((1000..10_000).contains(&ticks), "EPAS ticks {ticks}");
+    for f in [
+        "epas.wakeup.hlog",
+        "epas.compute.hlog",
+        "chassis.wakeup.hlog",
+        "epas.compute.percentiles.txt",
+        "summary.txt",
+    ] {
+        let p = out.join(f);
+        assert!(
+            p.is_file() && std::fs::metadata(&p).unwrap().len() > 0,
+            "{f}"
+        );
+    }
+    let stdout = std::fs::read_to_string(dir.join("run.out")).unwrap();
+    assert!(stdout.contains("stopped by signal"), "{stdout}");
+    assert!(stdout.contains("budget held"), "{stdout}");
+}
+
+#[test]
+fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("roles");
+    let p = prefix("roles");
+    let ejson = dir.join("epas.json");
+    let mut epas = spawn(
+        &[
+            "run",
+            "--role",
+            "epas",
+            "--duration",
+            "60",
+            "--json",
+            ejson.to_str().unwrap(),
+            "--out",
+            dir.join("epas-out").to_str().unwrap(),
+            "--bus-prefix",
+            &p,
+        ],
+        &dir.join("epas"),
+    );
+    let bus = Bus::with_node_name(&p, &format!("{p}-test")).unwrap();
+    let status = bus.reader::<PlantStatusPayload>().unwrap();
+    let stale = |s: &PlantStatusPayload| s.fault_bits & fault::CHASSIS_STALE != 0;
+    wait_for(
+        "EPAS running without a chassis -> stale",
+        Duration::from_secs(10),
+        || {
+            let s = status.read();
+            s.seq != 0 && stale(&s)
+        },
+    );
+
+    let chassis_args = |name: &str| {
+        vec![
+            "run".to_string(),
+            "--role".into(),
+            "chassis".into(),
+            "--duration".into(),
+            "60".into(),
+            "--out".into(),
+            dir.join(format!("{name}-out")).to_str().unwrap().into(),
+            "--bus-prefix".into(),
+            p.clone(),
+        ]
+    };
+    let a = chassis_args("chassis-a");
+    let a: Vec<&str> = a.iter().map(|s| s.as_str()).collect();
+    let mut ch_a = spawn(&a, &dir.join("chassis-a"));
+    wait_for("chassis A fresh", Duration::from_secs(10), || {
+        let s = status.read();
+        !stale(&s) && s.stale_chassis_steps == 0
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let before = status.read();
+    assert!(
+        !stale(&before),
+        "fault while chassis A runs\n{}",
+        logs(&dir)
+    );
+
+    // kill -9 the chassis: the EPAS keeps its period and raises the fault.
+    ch_a.kill().unwrap();
+    let _ = ch_a.wait();
+    let killed_at = status.read();
+    wait_for(
+        "staleness fault after kill -9",
+        Duration::from_secs(2),
+        || stale(&status.read()),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let during = status.read();
+    assert!(stale(&during));
+    let advanced = during.step - killed_at.step;
+    assert!(
+        advanced >= 450,
+        "EPAS advanced {advanced} steps in >= 500 ms"
+    );
+    assert!(during.stale_chassis_steps >= 45);
+
+    // Restart: the bus cleans the dead node, the chassis joins the running grid.
+    let b = chassis_args("chassis-b");
+    let b: Vec<&str> = b.iter().map(|s| s.as_str()).collect();
+    let mut ch_b = spawn(&b, &dir.join("chassis-b"));
+    wait_for(
+        "fault cleared after restart",
+        Duration::from_secs(10),
+        || !stale(&status.read()),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let after = status.read();
+    assert!(!stale(&after), "\n{}", logs(&dir));
+    assert_eq!(after.stale_chassis_steps, 0);
+
+    signal(&ch_b, "-TERM");
+    signal(&epas, "-TERM");
+    let sb = wait_exit(&mut ch_b, Duration::from_secs(10));
+    let se = wait_exit(&mut epas, Duration::from_secs(10));
+    assert!(
+        sb.success() && se.success(),
+        "{sb:?} {se:?}\n{}",
+        logs(&dir)
+    );
+    let j = read_json(&ejson);
+    let plant = &j["plant"]["epas"];
+    assert!(
+        plant["stale_fault_raised"].as_u64().unwrap() >= 2,
+        "{plant}"
+    );
+    assert!(
+        plant["stale_fault_cleared"].as_u64().unwrap() >= 2,
+        "{plant}"
+    );
+    assert_eq!(
+        plant["fault_bits"].as_u64().unwrap() & fault::CHASSIS_STALE as u64,
+        0
+    );
+    assert_eq!(j["rt_allocations"], 0);
+    assert_eq!(j["chassis"]["present"], false);
+    let out_b = std::fs::read_to_string(dir.join("chassis-b.out")).unwrap();
+    let first: u64 = out_b
+        .lines()
+        .find_map(|l| l.strip_prefix("chassis plant: first step "))
+        .and_then(|r| r.split(',').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no first step in\n{out_b}"));
+    assert!(
+        first * 10 >= killed_at.step,
+        "restarted chassis starts at the current step ({first} vs EPAS {})",
+        killed_at.step
+    );
+}
