@@ -284,3 +284,52 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
         killed_at.step
     );
 }
+
+#[test]
+fn run_without_sched_fifo_rights_still_runs_and_says_so() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Root without CAP_SYS_NICE/CAP_IPC_LOCK and with RLIMIT_RTPRIO 0 (files stay accessible,
+    // unlike a switch to `nobody`, whose iceoryx2 would not see root's shared directory).
+    if euid_is_root().is_none() || Command::new("setpriv").arg("--help").output().is_err() {
+        eprintln!("skipped: needs root and setpriv");
+        return;
+    }
+    let dir = tmp("nofifo");
+    let json = dir.join("run.json");
+    let cmd = format!(
+        "ulimit -r 0; ulimit -l 64; exec {} run --duration 1.5 --json {} --out {} --bus-prefix {}",
+        exe(),
+        json.display(),
+        dir.join("out").display(),
+        prefix("nofifo")
+    );
+    let out = Command::new("setpriv")
+        .args([
+            "--bounding-set",
+            "-sys_nice,-ipc_lock",
+            "--inh-caps",
+            "-sys_nice,-ipc_lock",
+            "sh",
+            "-c",
+            &cmd,
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert_eq!(
+        stderr.matches("is NOT real-time").count(),
+        1,
+        "warns exactly once:\n{stderr}"
+    );
+    assert!(stdout.contains("SCHED_FIFO NO"), "{stdout}");
+    let j = read_json(&json);
+    assert_eq!(j["platform"]["sched_fifo"], false);
+    assert!(j["epas"]["ticks"].as_u64().unwrap() > 1000);
+}
+
+fn euid_is_root() -> Option<()> {
+    let out = Command::new("id").arg("-u").output().ok()?;
+    (String::from_utf8_lossy(&out.stdout).trim() == "0").then_some(())
+}

@@ -149,7 +149,12 @@ impl Bus {
         // iceoryx2 warns on stderr about the missing config file etc.; keep errors only unless
         // the user asks for more with IOX2_LOG_LEVEL.
         QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
-        let cleanup = cleanup_dead_nodes()?;
+        // Best effort: another user's iceoryx2 nodes may be unreadable (a non-root run after
+        // root runs); that must not stop this node from starting.
+        let cleanup = cleanup_dead_nodes().unwrap_or_else(|e| {
+            eprintln!("warning: skipping the cleanup of dead iceoryx2 nodes: {e}");
+            CleanupReport::default()
+        });
         let name = NodeName::new(node_name).map_err(|_| BusError::InvalidName(node_name.into()))?;
         let node = NodeBuilder::new()
             .name(&name)

@@ -277,12 +277,17 @@ fn print_summary(
         println!("budget: {l}");
     }
     println!(
-        "budget held: {}",
+        "budget held: {}{}",
         match (v.compute_held, v.wakeup_held) {
             (true, Some(true)) => "yes (compute and wake-up)",
             (true, None) => "yes (compute; wake-up not judged without a baseline)",
             (true, Some(false)) => "compute yes, wake-up NO",
             (false, _) => "NO",
+        },
+        if sched_fifo {
+            ""
+        } else {
+            " -- but NOT real-time (no SCHED_FIFO)"
         }
     );
 }
