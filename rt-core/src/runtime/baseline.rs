@@ -102,7 +102,13 @@ pub fn run_cyclictest_at(
         return Err(BaselineError::NotInstalled);
     }
     let dir = std::env::temp_dir();
-    let hist = dir.join(format!("steerplant-cyclictest-{}.hist", std::process::id()));
+    // Unique per process and spec: two baselines (one per loop) may run at once.
+    let hist = dir.join(format!(
+        "steerplant-cyclictest-{}-c{}-i{}.hist",
+        std::process::id(),
+        spec.core,
+        spec.interval_us
+    ));
     let out = Command::new(exe)
         .args([
             "-m".to_string(),

@@ -27,6 +27,36 @@ pub fn spec_for(config: &PlantConfig, duration_s: f64) -> CyclictestSpec {
     )
 }
 
+/// cyclictest's spec for the chassis loop of `config` (its interval, priority and core).
+pub fn chassis_spec_for(config: &PlantConfig, duration_s: f64) -> CyclictestSpec {
+    let rt = &config.runtime;
+    CyclictestSpec::new(
+        rt.chassis_period_us,
+        rt.chassis_priority,
+        rt.chassis_core,
+        duration_s.ceil().max(1.0) as u64,
+    )
+}
+
+/// Runs the EPAS-like and the chassis-like cyclictest at the same time (as the two loops run),
+/// returning (EPAS, chassis) results; `chassis: false` runs the EPAS one only.
+pub fn run_pair(
+    config: &PlantConfig,
+    duration_s: f64,
+    chassis: bool,
+) -> (
+    Result<CyclictestResult, BaselineError>,
+    Option<Result<CyclictestResult, BaselineError>>,
+) {
+    let e = spec_for(config, duration_s);
+    let c = chassis_spec_for(config, duration_s);
+    std::thread::scope(|s| {
+        let ch = chassis.then(|| s.spawn(|| run_cyclictest(&c)));
+        let ep = run_cyclictest(&e);
+        (ep, ch.map(|h| h.join().expect("cyclictest thread")))
+    })
+}
+
 /// Prints cyclictest's figures, µs.
 pub fn print_cyclictest(b: &CyclictestResult) {
     let us = |v: u64| v as f64 / 1000.0;

@@ -105,7 +105,12 @@ struct Verdict {
     wakeup_held: Option<bool>,
 }
 
-fn verdict(config: &PlantConfig, r: &PlantRunReport, base: Option<&CyclictestResult>) -> Verdict {
+fn verdict(
+    config: &PlantConfig,
+    r: &PlantRunReport,
+    base: Option<&CyclictestResult>,
+    chassis_base: Option<&CyclictestResult>,
+) -> Verdict {
     let rt = &config.runtime;
     let mut lines = Vec::new();
     let mut compute_held = true;
@@ -128,11 +133,14 @@ fn verdict(config: &PlantConfig, r: &PlantRunReport, base: Option<&CyclictestRes
     if r.rt_allocations != 0 {
         compute_held = false;
     }
-    let wakeup_held = base.map(|b| {
+    let wakeup_held = base.map(|_| {
         let f = rt.wakeup_vs_baseline_factor;
         let mut all = true;
-        for (name, l) in [("EPAS", r.epas.as_ref()), ("chassis", r.chassis.as_ref())] {
-            let Some(l) = l else { continue };
+        for (name, l, b) in [
+            ("EPAS", r.epas.as_ref(), base),
+            ("chassis", r.chassis.as_ref(), chassis_base),
+        ] {
+            let (Some(l), Some(b)) = (l, b) else { continue };
             let w = l.report.wakeup_percentiles();
             let ok50 = w.p50 as f64 <= f * b.p50_ns as f64;
             let ok99 = w.p99 as f64 <= f * b.p99_ns as f64;
@@ -168,9 +176,10 @@ fn print_summary(
     platform: &PlatformFacts,
     sched_fifo: bool,
     r: &PlantRunReport,
-    base: Option<&CyclictestResult>,
+    bases: [Option<&CyclictestResult>; 2],
     v: &Verdict,
 ) {
+    let [base, chassis_base] = bases;
     let us = |v: u64| v as f64 / 1000.0;
     println!(
         "steerplant run: role {role:?}, scenario `{}` ({} s, repeated), driver {:?}, coupling {}, \
@@ -219,7 +228,8 @@ fn print_summary(
             row(name, "compute", &l.report.compute_percentiles());
         }
     }
-    if let Some(b) = base {
+    for (name, b) in [("cyc-epas", base), ("cyc-chas", chassis_base)] {
+        let Some(b) = b else { continue };
         let p = Percentiles {
             count: b.count,
             p50: b.p50_ns,
@@ -228,7 +238,7 @@ fn print_summary(
             max: b.max_ns,
             ..Percentiles::default()
         };
-        row("cyclict", "wakeup", &p);
+        row(name, "wakeup", &p);
     }
     for (name, l) in [("epas", r.epas.as_ref()), ("chassis", r.chassis.as_ref())] {
         if let Some(l) = l {
@@ -368,33 +378,49 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
         .all(|l| l.summary.status.sched_fifo);
 
     // The platform floor, measured right after (not during) the run.
-    let base = if args.baseline && !signal::stop_requested() {
+    // One cyclictest per loop (its interval, priority, core), both at once like the loops.
+    let (base, chassis_base) = if args.baseline && !signal::stop_requested() {
         let spec = baseline::spec_for(config, args.duration);
+        let cspec = baseline::chassis_spec_for(config, args.duration);
+        let with_chassis = report.chassis.is_some();
         eprintln!(
-            "running cyclictest for {} s (interval {} us, priority {}, core {}) ...",
-            spec.duration_s, spec.interval_us, spec.priority, spec.core
+            "running cyclictest for {} s (interval {} us, priority {}, core {}){} ...",
+            spec.duration_s,
+            spec.interval_us,
+            spec.priority,
+            spec.core,
+            if with_chassis {
+                format!(
+                    " and (interval {} us, priority {}, core {})",
+                    cspec.interval_us, cspec.priority, cspec.core
+                )
+            } else {
+                String::new()
+            }
         );
-        match rt_core::runtime::baseline::run_cyclictest(&spec) {
+        let (e, c) = baseline::run_pair(config, args.duration, with_chassis);
+        let ok = |r: Result<CyclictestResult, _>| match r {
             Ok(b) => Some(b),
             Err(e) => {
                 eprintln!("baseline: {e}");
                 None
             }
-        }
+        };
+        (ok(e), c.and_then(ok))
     } else {
-        None
+        (None, None)
     };
-    let v = verdict(config, &report, base.as_ref());
+    let v = verdict(config, &report, base.as_ref(), chassis_base.as_ref());
     print_summary(
         &setup,
         role,
         &platform,
         sched_fifo,
         &report,
-        base.as_ref(),
+        [base.as_ref(), chassis_base.as_ref()],
         &v,
     );
-    if let Some(b) = &base {
+    for b in [&base, &chassis_base].into_iter().flatten() {
         print_cyclictest(b);
     }
     let mut can_json = Value::Null;
@@ -446,6 +472,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
                 "lines": v.lines,
             },
             "baseline": base,
+            "baseline_chassis": chassis_base,
             "can": can_json,
         });
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
