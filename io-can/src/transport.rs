@@ -323,15 +323,20 @@ impl Transport for SocketCanTransport {
             if now >= deadline {
                 return Ok(None);
             }
+            // ppoll with a nanosecond timeout: poll's millisecond granularity would make a
+            // caller waiting for "a frame or the next 1 ms deadline" oversleep by up to 1 ms.
             let left = deadline - now;
-            let ms = i32::try_from(left.as_millis().max(1)).unwrap_or(i32::MAX);
+            let ts = libc::timespec {
+                tv_sec: left.as_secs().min(i32::MAX as u64) as libc::time_t,
+                tv_nsec: left.subsec_nanos() as libc::c_long,
+            };
             let mut pfd = libc::pollfd {
                 fd: std::os::fd::AsRawFd::as_raw_fd(&self.sock),
                 events: libc::POLLIN,
                 revents: 0,
             };
-            // SAFETY: one valid pollfd, count 1.
-            let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
+            // SAFETY: one valid pollfd, count 1, a valid timespec, no signal mask.
+            let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
             if rc < 0 {
                 let e = io::Error::last_os_error();
                 if e.kind() != io::ErrorKind::Interrupted {
