@@ -58,8 +58,13 @@ pub struct DriverCommand {
     pub speed_override_valid: u8,
     /// Alive counter of the source (CAN), wraps.
     pub alive: u8,
+    /// 1 while the source link is lost (CAN: no valid DRIVER_TORQUE within the timeout; the
+    /// torque above is then already fading to zero).
+    pub link_lost: u8,
+    /// Fault bits of the source (CAN: the bridge's PS_CanFaults, `io_can::fault`).
+    pub can_faults: u16,
     /// Padding, keep zero.
-    pub _pad: [u8; 5],
+    pub _pad: [u8; 2],
     /// Monotonic time the command was received, ns (end-to-end latency).
     pub rx_time_ns: u64,
 }
