@@ -1,0 +1,783 @@
+//! The simulator side of the link: [`DriveEmulator`] sends DRIVER_TORQUE at 1 kHz from a
+//! scenario (sine, chirp, step, a scenario file, or a CSV of `time_s,torque_nm[,speed_kmh]`),
+//! VEHICLE_SPEED (and ADAS_REQUEST when the scenario has an external request) every 10 ms,
+//! receives the plant's frames and keeps a [`PlantView`] of them. What `steerplant drive`
+//! runs over SocketCAN, and what tests and the soak helper run over the loopback.
+//!
+//! Fault injection from another thread goes through a [`FaultHandle`]: cut the torque stream
+//! for a while, corrupt CRCs, jump the alive counter, send a wrong DLC, a burst of unknown
+//! ids, or an out-of-range torque.
+
+use super::RecordSink;
+use anyhow::{bail, Context, Result};
+use io_can::candump::Direction;
+use io_can::{
+    fault, monotonic_ns, Database, DriverEncoder, Frame, PlantDecoder, PlantMessage, Transport,
+};
+use rt_core::runtime::timer::PeriodicTimer;
+use rt_core::scenario::Scenario;
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Where the driver's torque comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TorqueSource {
+    /// A scenario (embedded name or TOML file).
+    Scenario(Scenario),
+    /// A CSV of `time_s,torque_nm[,speed_kmh]`, linearly interpolated, held after its end.
+    Csv {
+        /// File name.
+        name: String,
+        /// (t, torque, speed km/h or NaN).
+        points: Vec<(f64, f64, f64)>,
+    },
+}
+
+/// One instant of the source.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SourceSample {
+    /// Nm.
+    pub torque_nm: f64,
+    /// m/s, when the source gives a speed.
+    pub speed_mps: Option<f64>,
+    /// External request (Nm, enabled), when the source has one.
+    pub adas: Option<(f64, bool)>,
+}
+
+impl TorqueSource {
+    /// `NAME` (sine, chirp, step), a scenario `.toml` file, or a `.csv` file.
+    pub fn resolve(name_or_file: &str) -> Result<TorqueSource> {
+        if name_or_file.ends_with(".csv") {
+            let text = std::fs::read_to_string(name_or_file)
+                .with_context(|| format!("reading {name_or_file}"))?;
+            return Self::from_csv(name_or_file, &text);
+        }
+        Ok(TorqueSource::Scenario(
+            Scenario::resolve(name_or_file).map_err(|e| anyhow::anyhow!("{e}"))?,
+        ))
+    }
+
+    /// Parses `time_s,torque_nm[,speed_kmh]` lines (a non-numeric first line is a header;
+    /// `#` starts a comment). Times must increase.
+    pub fn from_csv(name: &str, text: &str) -> Result<TorqueSource> {
+        let mut points = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            let l = line.split('#').next().unwrap_or("").trim();
+            if l.is_empty() {
+                continue;
+            }
+            let cols: Vec<&str> = l.split(',').map(str::trim).collect();
+            let nums: Result<Vec<f64>, _> = cols.iter().map(|c| c.parse::<f64>()).collect();
+            let nums = match nums {
+                Ok(n) => n,
+                Err(_) if points.is_empty() && i == 0 => continue, // header
+                Err(_) => bail!("{name} line {}: not numbers: {line:?}", i + 1),
+            };
+            if nums.len() < 2 || nums.len() > 3 || nums.iter().any(|v| !v.is_finite()) {
+                bail!(
+                    "{name} line {}: want time_s,torque_nm[,speed_kmh], got {line:?}",
+                    i + 1
+                );
+            }
+            if let Some(&(t, _, _)) = points.last() {
+                if nums[0] <= t {
+                    bail!("{name} line {}: time does not increase", i + 1);
+                }
+            }
+            points.push((nums[0], nums[1], nums.get(2).copied().unwrap_or(f64::NAN)));
+        }
+        if points.is_empty() {
+            bail!("{name}: no samples");
+        }
+        Ok(TorqueSource::Csv {
+            name: name.to_string(),
+            points,
+        })
+    }
+
+    /// Name for status lines.
+    pub fn name(&self) -> &str {
+        match self {
+            TorqueSource::Scenario(s) => &s.name,
+            TorqueSource::Csv { name, .. } => name,
+        }
+    }
+
+    /// Length, s.
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            TorqueSource::Scenario(s) => s.duration_s,
+            TorqueSource::Csv { points, .. } => points.last().map_or(0.0, |p| p.0),
+        }
+    }
+
+    /// The inputs at `t` (s). No allocation.
+    pub fn sample(&self, t: f64) -> SourceSample {
+        match self {
+            TorqueSource::Scenario(s) => {
+                let d = s.sample(t);
+                SourceSample {
+                    torque_nm: d.steering_torque,
+                    speed_mps: Some(d.vehicle_speed),
+                    adas: s
+                        .external_request
+                        .map(|_| (d.external_request, d.external_enable)),
+                }
+            }
+            TorqueSource::Csv { points, .. } => {
+                let i = points.partition_point(|p| p.0 <= t);
+                let (torque, speed) = if i == 0 {
+                    (points[0].1, points[0].2)
+                } else if i >= points.len() {
+                    let p = points[points.len() - 1];
+                    (p.1, p.2)
+                } else {
+                    let (a, b) = (points[i - 1], points[i]);
+                    let k = (t - a.0) / (b.0 - a.0);
+                    let speed = if a.2.is_nan() || b.2.is_nan() {
+                        a.2
+                    } else {
+                        a.2 + k * (b.2 - a.2)
+                    };
+                    (a.1 + k * (b.1 - a.1), speed)
+                };
+                SourceSample {
+                    torque_nm: torque,
+                    speed_mps: (!speed.is_nan()).then_some(speed / 3.6),
+                    adas: None,
+                }
+            }
+        }
+    }
+}
+
+/// How the emulator runs.
+#[derive(Clone, Debug)]
+pub struct DriveConfig {
+    /// The torque source.
+    pub source: TorqueSource,
+    /// Stop after this long (`None`: the source's duration, or forever when `repeat`).
+    pub duration: Option<Duration>,
+    /// Start the source over at its end.
+    pub repeat: bool,
+    /// Send VEHICLE_SPEED when the source gives a speed.
+    pub send_speed: bool,
+    /// DRIVER_TORQUE period (the DBC's 1 ms).
+    pub torque_period: Duration,
+    /// VEHICLE_SPEED and ADAS_REQUEST period.
+    pub slow_period: Duration,
+    /// A scheduled torque cut: (at, for), from the emulator's start.
+    pub cut: Option<(Duration, Duration)>,
+    /// Call the status callback this often.
+    pub status_every: Duration,
+}
+
+impl DriveConfig {
+    /// Defaults: the source's duration, speed sent, 1 ms / 10 ms, status every 500 ms.
+    pub fn new(source: TorqueSource) -> DriveConfig {
+        DriveConfig {
+            source,
+            duration: None,
+            repeat: false,
+            send_speed: true,
+            torque_period: Duration::from_millis(1),
+            slow_period: Duration::from_millis(10),
+            cut: None,
+            status_every: Duration::from_millis(500),
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct FaultState {
+    cut_until_ns: AtomicU64,
+    crc: AtomicU32,
+    skip: AtomicU32,
+    dlc: AtomicU32,
+    unknown: AtomicU32,
+    unknown_id: AtomicU32,
+    range: AtomicU32,
+    range_raw: AtomicI64,
+    injected_crc: AtomicU64,
+    injected_skip: AtomicU64,
+    injected_dlc: AtomicU64,
+    injected_unknown: AtomicU64,
+    injected_range: AtomicU64,
+    cuts: AtomicU64,
+}
+
+/// Fault-injection hooks of a running [`DriveEmulator`] (`Send`, `Clone`). Each hook takes
+/// effect at the emulator's next tick.
+#[derive(Clone, Debug, Default)]
+pub struct FaultHandle(Arc<FaultState>);
+
+/// Faults injected so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Injected {
+    /// DRIVER_TORQUE frames sent with a corrupted CRC.
+    pub crc: u64,
+    /// Counter jumps.
+    pub counter_jumps: u64,
+    /// Frames with a wrong DLC.
+    pub dlc: u64,
+    /// Unknown-id frames.
+    pub unknown: u64,
+    /// Out-of-range torque frames.
+    pub range: u64,
+    /// Torque cuts.
+    pub cuts: u64,
+}
+
+impl FaultHandle {
+    /// Stops sending DRIVER_TORQUE for `d` from now (the plant should raise link-lost after
+    /// its timeout and fade the torque to zero).
+    pub fn cut_torque(&self, d: Duration) {
+        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
+        self.0.cut_until_ns.store(until, Ordering::Relaxed);
+        self.0.cuts.fetch_add(1, Ordering::Relaxed);
+    }
+    /// Ends a cut now.
+    pub fn resume_torque(&self) {
+        self.0.cut_until_ns.store(0, Ordering::Relaxed);
+    }
+    /// True while the torque stream is cut.
+    pub fn torque_cut(&self) -> bool {
+        self.0.cut_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+    }
+    /// The next `n` DRIVER_TORQUE frames go out with a broken CRC (the plant drops them).
+    pub fn corrupt_crc(&self, n: u32) {
+        self.0.crc.fetch_add(n, Ordering::Relaxed);
+    }
+    /// Skips `k` alive-counter values once (a jump of k + 1: counted, frame accepted).
+    pub fn jump_counter(&self, k: u8) {
+        self.0.skip.store(u32::from(k), Ordering::Relaxed);
+    }
+    /// The next `n` DRIVER_TORQUE frames go out one byte short (the plant drops them).
+    pub fn wrong_dlc(&self, n: u32) {
+        self.0.dlc.fetch_add(n, Ordering::Relaxed);
+    }
+    /// Sends `n` frames with identifier `id` (not in the DBC) at the next tick. Over
+    /// SocketCAN the plant's kernel filter drops them before the bridge sees them.
+    pub fn burst_unknown(&self, n: u32, id: u32) {
+        self.0.unknown_id.store(id, Ordering::Relaxed);
+        self.0.unknown.fetch_add(n, Ordering::Relaxed);
+    }
+    /// The next `n` DRIVER_TORQUE frames carry the raw torque value `raw` (1 mNm/bit in the
+    /// default DBC; e.g. 30000 = 30 Nm, outside the +-25 Nm range: clamped and counted).
+    pub fn out_of_range_torque(&self, n: u32, raw: i64) {
+        self.0.range_raw.store(raw, Ordering::Relaxed);
+        self.0.range.fetch_add(n, Ordering::Relaxed);
+    }
+    /// What was injected so far.
+    pub fn injected(&self) -> Injected {
+        let s = &self.0;
+        Injected {
+            crc: s.injected_crc.load(Ordering::Relaxed),
+            counter_jumps: s.injected_skip.load(Ordering::Relaxed),
+            dlc: s.injected_dlc.load(Ordering::Relaxed),
+            unknown: s.injected_unknown.load(Ordering::Relaxed),
+            range: s.injected_range.load(Ordering::Relaxed),
+            cuts: s.cuts.load(Ordering::Relaxed),
+        }
+    }
+
+    fn take(a: &AtomicU32) -> bool {
+        a.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |v| v.checked_sub(1))
+            .is_ok()
+    }
+}
+
+/// The plant as the simulator sees it (the newest value of each output frame).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlantView {
+    /// SS_SWA, rad.
+    pub swa_rad: f64,
+    /// SS_SWARate, rad/s.
+    pub swa_rate_rad_s: f64,
+    /// Smallest and largest SWA seen, rad.
+    pub swa_min_rad: f64,
+    /// Largest SWA seen, rad.
+    pub swa_max_rad: f64,
+    /// RS_Position, m.
+    pub rack_position_m: f64,
+    /// RS_Force, N.
+    pub rack_force_n: f64,
+    /// PS_Mode.
+    pub mode: u8,
+    /// PS_CanFaults of the newest PLANT_STATUS.
+    pub can_faults: u16,
+    /// Every PS_CanFaults bit seen so far (OR).
+    pub can_faults_seen: u16,
+    /// PS_PlantFaults.
+    pub plant_faults: u16,
+    /// PS_Overruns.
+    pub overruns: u16,
+    /// PLANT_DIAG counters, when received: link-lost, crc, counter, dlc, unknown, range,
+    /// dropped (modulo their field size).
+    pub diag: Option<[u8; 7]>,
+    /// Frames received per message: steering, rack, status, diag.
+    pub frames: [u64; 4],
+    /// Other frames received.
+    pub other_frames: u64,
+    /// Plant frames with a bad CRC.
+    pub bad_crc: u64,
+    /// Rising edges of the link-lost bit.
+    pub link_lost_rises: u64,
+    /// Monotonic time of the last link-lost rising edge, ns.
+    pub link_lost_at_ns: u64,
+    /// Monotonic time the last torque cut started, ns (0: never).
+    pub cut_started_ns: u64,
+    /// Delay from the last cut's start to the first link-lost rise after it, ns.
+    pub link_lost_after_cut_ns: Option<u64>,
+    /// Monotonic time of the newest plant frame, ns.
+    pub last_rx_ns: u64,
+    /// DRIVER_TORQUE frames sent.
+    pub torque_frames: u64,
+    /// The torque of the newest DRIVER_TORQUE, Nm.
+    pub torque_nm: f64,
+}
+
+impl PlantView {
+    /// One status line: t, torque, SWA, rack, force, mode and faults.
+    pub fn status_line(&self, t_s: f64) -> String {
+        format!(
+            "t {:7.3} s  torque {:+6.2} Nm  SWA {:+8.2} deg  rack {:+7.2} mm  force {:+8.0} N  \
+             mode {}  can faults {:#06x}  plant faults {:#06x}  overruns {}  rx {}",
+            t_s,
+            self.torque_nm,
+            self.swa_rad.to_degrees(),
+            self.rack_position_m * 1000.0,
+            self.rack_force_n,
+            self.mode,
+            self.can_faults,
+            self.plant_faults,
+            self.overruns,
+            self.frames.iter().sum::<u64>() + self.other_frames,
+        )
+    }
+
+    fn on_frame(&mut self, dec: &PlantDecoder, f: &Frame, now: u64) {
+        self.last_rx_ns = now;
+        let Some(d) = dec.decode(f) else {
+            self.other_frames += 1;
+            return;
+        };
+        if !d.crc_ok {
+            self.bad_crc += 1;
+            return;
+        }
+        match d.msg {
+            PlantMessage::SteeringState {
+                swa_rad,
+                swa_rate_rad_s,
+            } => {
+                if self.frames[0] == 0 {
+                    self.swa_min_rad = swa_rad;
+                    self.swa_max_rad = swa_rad;
+                }
+                self.frames[0] += 1;
+                self.swa_rad = swa_rad;
+                self.swa_rate_rad_s = swa_rate_rad_s;
+                self.swa_min_rad = self.swa_min_rad.min(swa_rad);
+                self.swa_max_rad = self.swa_max_rad.max(swa_rad);
+            }
+            PlantMessage::RackState {
+                position_m,
+                force_n,
+            } => {
+                self.frames[1] += 1;
+                self.rack_position_m = position_m;
+                self.rack_force_n = force_n;
+            }
+            PlantMessage::PlantStatus {
+                mode,
+                can_faults,
+                plant_faults,
+                overruns,
+            } => {
+                self.frames[2] += 1;
+                let rise = can_faults & fault::LINK_LOST != 0
+                    && (self.can_faults & fault::LINK_LOST == 0 || self.frames[2] == 1);
+                if rise {
+                    self.link_lost_rises += 1;
+                    self.link_lost_at_ns = now;
+                    if self.cut_started_ns != 0 && self.link_lost_after_cut_ns.is_none() {
+                        self.link_lost_after_cut_ns = Some(now.saturating_sub(self.cut_started_ns));
+                    }
+                }
+                self.mode = mode;
+                self.can_faults = can_faults;
+                self.can_faults_seen |= can_faults;
+                self.plant_faults = plant_faults;
+                self.overruns = overruns;
+            }
+            PlantMessage::PlantDiag {
+                link_lost,
+                crc_errors,
+                counter_errors,
+                dlc_errors,
+                unknown_ids,
+                range_errors,
+                dropped,
+            } => {
+                self.frames[3] += 1;
+                self.diag = Some([
+                    link_lost,
+                    crc_errors,
+                    counter_errors,
+                    dlc_errors,
+                    unknown_ids,
+                    range_errors,
+                    dropped,
+                ]);
+            }
+        }
+    }
+}
+
+/// What a drive did.
+#[derive(Clone, Debug, Default)]
+pub struct DriveSummary {
+    /// Source name.
+    pub source: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Periods the 1 kHz timer skipped (the emulator was late).
+    pub skipped: u64,
+    /// DRIVER_TORQUE / VEHICLE_SPEED / ADAS_REQUEST frames sent.
+    pub sent: [u64; 3],
+    /// Send failures.
+    pub tx_errors: u64,
+    /// Receive failures.
+    pub rx_errors: u64,
+    /// The faults injected.
+    pub injected: Injected,
+    /// The plant at the end.
+    pub view: PlantView,
+    /// Seconds run.
+    pub duration_s: f64,
+}
+
+impl DriveSummary {
+    /// A few lines for the terminal.
+    pub fn text(&self) -> String {
+        let v = &self.view;
+        format!(
+            "drive {}: {:.2} s, {} ticks ({} skipped); sent torque {} speed {} adas {} \
+             (tx errors {}, rx errors {})\n\
+             plant: SWA now {:+.2} deg (min {:+.2}, max {:+.2}), rack {:+.2} mm, force {:+.0} N, \
+             mode {}, can faults {:#06x} (seen {:#06x}), plant faults {:#06x}, overruns {}\n\
+             received: steering {} rack {} status {} diag {} other {} bad crc {}; link-lost rises \
+             {}{}; diag {:?}\n\
+             injected: {:?}",
+            self.source,
+            self.duration_s,
+            self.ticks,
+            self.skipped,
+            self.sent[0],
+            self.sent[1],
+            self.sent[2],
+            self.tx_errors,
+            self.rx_errors,
+            v.swa_rad.to_degrees(),
+            v.swa_min_rad.to_degrees(),
+            v.swa_max_rad.to_degrees(),
+            v.rack_position_m * 1000.0,
+            v.rack_force_n,
+            v.mode,
+            v.can_faults,
+            v.can_faults_seen,
+            v.plant_faults,
+            v.overruns,
+            v.frames[0],
+            v.frames[1],
+            v.frames[2],
+            v.frames[3],
+            v.other_frames,
+            v.bad_crc,
+            v.link_lost_rises,
+            v.link_lost_after_cut_ns
+                .map(|d| format!(" ({:.1} ms after the cut)", d as f64 / 1e6))
+                .unwrap_or_default(),
+            v.diag,
+            self.injected,
+        )
+    }
+}
+
+/// The simulator emulator; see the module documentation.
+pub struct DriveEmulator<T: Transport> {
+    port: T,
+    iface: String,
+    enc: DriverEncoder,
+    dec: PlantDecoder,
+    cfg: DriveConfig,
+    faults: FaultHandle,
+    view: Arc<Mutex<PlantView>>,
+    record: Option<RecordSink>,
+    extra_stop: Option<Arc<AtomicBool>>,
+}
+
+/// A [`DriveEmulator`] on its own thread.
+pub struct DriveThread {
+    stop: Arc<AtomicBool>,
+    faults: FaultHandle,
+    view: Arc<Mutex<PlantView>>,
+    handle: JoinHandle<Result<DriveSummary>>,
+}
+
+impl DriveThread {
+    /// The fault hooks.
+    pub fn faults(&self) -> FaultHandle {
+        self.faults.clone()
+    }
+    /// A snapshot of the plant as seen so far.
+    pub fn view(&self) -> PlantView {
+        self.view.lock().map(|v| *v).unwrap_or_default()
+    }
+    /// Asks the emulator to stop at its next tick.
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::Release);
+    }
+    /// True when the emulator has ended (its duration is over).
+    pub fn is_finished(&self) -> bool {
+        self.handle.is_finished()
+    }
+    /// Waits for the end.
+    pub fn join(self) -> Result<DriveSummary> {
+        self.handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("the drive emulator panicked"))?
+    }
+}
+
+impl<T: Transport> DriveEmulator<T> {
+    /// An emulator on `port` (labelled `iface` in records), with the plant's DBC.
+    pub fn new(db: &Database, port: T, cfg: DriveConfig, iface: &str) -> Result<Self> {
+        Ok(DriveEmulator {
+            port,
+            iface: iface.to_string(),
+            enc: DriverEncoder::new(db)?,
+            dec: PlantDecoder::new(db)?,
+            cfg,
+            faults: FaultHandle::default(),
+            view: Arc::new(Mutex::new(PlantView::default())),
+            record: None,
+            extra_stop: None,
+        })
+    }
+
+    /// Records every frame in and out.
+    pub fn with_record(mut self, sink: RecordSink) -> Self {
+        self.record = Some(sink);
+        self
+    }
+
+    /// The interface label.
+    pub fn iface(&self) -> &str {
+        &self.iface
+    }
+
+    /// The fault hooks (usable from other threads while `run` runs).
+    pub fn faults(&self) -> FaultHandle {
+        self.faults.clone()
+    }
+
+    /// The shared plant view (updated every tick).
+    pub fn view_handle(&self) -> Arc<Mutex<PlantView>> {
+        self.view.clone()
+    }
+
+    /// Runs until the duration is over or `stop` is set. `on_status(t, view)` is called every
+    /// `cfg.status_every`.
+    pub fn run(
+        &mut self,
+        stop: &AtomicBool,
+        on_status: &mut dyn FnMut(f64, &PlantView),
+    ) -> Result<DriveSummary> {
+        let period = self.cfg.torque_period.as_nanos().max(1) as u64;
+        let slow = (self.cfg.slow_period.as_nanos() as u64 / period).max(1);
+        let status_every = (self.cfg.status_every.as_nanos() as u64 / period).max(1);
+        let src_len = self.cfg.source.duration_s();
+        let duration_ns = match self.cfg.duration {
+            Some(d) => Some(d.as_nanos() as u64),
+            None if self.cfg.repeat => None,
+            None => Some((src_len * 1e9) as u64),
+        };
+        let mut timer = PeriodicTimer::monotonic(period);
+        let mut t0 = None;
+        let mut summary = DriveSummary {
+            source: self.cfg.source.name().to_string(),
+            ..DriveSummary::default()
+        };
+        let mut view = PlantView::default();
+        let mut cut_done = false;
+        let mut was_cut = false;
+        let mut n: u64 = 0;
+        let mut last_t = 0.0;
+        while !stop.load(Ordering::Acquire)
+            && !self
+                .extra_stop
+                .as_ref()
+                .is_some_and(|s| s.load(Ordering::Acquire))
+        {
+            let tick = timer.wait();
+            summary.skipped += tick.skipped;
+            let t0 = *t0.get_or_insert(tick.scheduled_ns);
+            let t_ns = tick.scheduled_ns - t0;
+            if duration_ns.is_some_and(|d| t_ns > d) {
+                break;
+            }
+            let t = t_ns as f64 * 1e-9;
+            last_t = t;
+            let ts = if self.cfg.repeat && src_len > 0.0 {
+                t % src_len
+            } else {
+                t
+            };
+            // Plant frames.
+            loop {
+                match self.port.try_recv() {
+                    Ok(Some(rx)) => {
+                        if let Some(r) = &self.record {
+                            r.push(rx.timestamp_ns, &rx.frame, Direction::Rx);
+                        }
+                        view.on_frame(&self.dec, &rx.frame, rx.timestamp_ns);
+                    }
+                    Ok(None) => break,
+                    Err(_) => {
+                        summary.rx_errors += 1;
+                        break;
+                    }
+                }
+            }
+            if let Some((at, len)) = self.cfg.cut {
+                if !cut_done && t_ns >= at.as_nanos() as u64 {
+                    cut_done = true;
+                    self.faults.cut_torque(len);
+                }
+            }
+            let s = self.cfg.source.sample(ts);
+            let now = monotonic_ns();
+            let cut = self.faults.0.cut_until_ns.load(Ordering::Relaxed) > now;
+            if cut && !was_cut {
+                view.cut_started_ns = now;
+                view.link_lost_after_cut_ns = None;
+            }
+            was_cut = cut;
+            if !cut {
+                let f = self.torque_frame(s.torque_nm);
+                view.torque_nm = s.torque_nm;
+                view.torque_frames += 1;
+                summary.sent[0] += 1;
+                self.send(&f, &mut summary);
+            }
+            let st = self.faults.0.clone();
+            let bursts = st.unknown.swap(0, Ordering::Relaxed);
+            if bursts > 0 {
+                let id = st.unknown_id.load(Ordering::Relaxed);
+                for i in 0..bursts {
+                    let f = if id > 0x7FF {
+                        Frame::with_format(id & 0x1FFF_FFFF, true, &[i as u8; 8])
+                    } else {
+                        Frame::new(id, &[i as u8; 8])
+                    };
+                    if let Some(f) = f {
+                        self.send(&f, &mut summary);
+                        st.injected_unknown.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+            if n.is_multiple_of(slow) {
+                if self.cfg.send_speed {
+                    if let Some(v) = s.speed_mps {
+                        if let Some(f) = self.enc.vehicle_speed(Some(v)) {
+                            summary.sent[1] += 1;
+                            self.send(&f, &mut summary);
+                        }
+                    }
+                }
+                if let Some((tq, en)) = s.adas {
+                    if let Some(f) = self.enc.adas_request(tq, en) {
+                        summary.sent[2] += 1;
+                        self.send(&f, &mut summary);
+                    }
+                }
+            }
+            if let Ok(mut v) = self.view.lock() {
+                *v = view;
+            }
+            if n.is_multiple_of(status_every) && n > 0 {
+                on_status(t, &view);
+            }
+            n += 1;
+        }
+        summary.ticks = n;
+        summary.duration_s = last_t;
+        summary.injected = self.faults.injected();
+        summary.view = view;
+        Ok(summary)
+    }
+
+    fn torque_frame(&mut self, torque_nm: f64) -> Frame {
+        let st = self.faults.0.clone();
+        let k = st.skip.swap(0, Ordering::Relaxed);
+        if k > 0 {
+            self.enc.skip_driver_counter(k.min(255) as u8);
+            st.injected_skip.fetch_add(1, Ordering::Relaxed);
+        }
+        let mut f = if FaultHandle::take(&st.range) {
+            st.injected_range.fetch_add(1, Ordering::Relaxed);
+            self.enc
+                .driver_torque_raw(i128::from(st.range_raw.load(Ordering::Relaxed)))
+        } else {
+            self.enc.driver_torque(torque_nm)
+        };
+        if FaultHandle::take(&st.crc) {
+            self.enc.corrupt_crc(&mut f);
+            st.injected_crc.fetch_add(1, Ordering::Relaxed);
+        }
+        if FaultHandle::take(&st.dlc) {
+            if f.dlc > 0 {
+                f.dlc -= 1;
+                f.data[usize::from(f.dlc)] = 0;
+            }
+            st.injected_dlc.fetch_add(1, Ordering::Relaxed);
+        }
+        f
+    }
+
+    fn send(&mut self, f: &Frame, summary: &mut DriveSummary) {
+        match self.port.send(f) {
+            Ok(()) => {
+                if let Some(r) = &self.record {
+                    r.push(monotonic_ns(), f, Direction::Tx);
+                }
+            }
+            Err(_) => summary.tx_errors += 1,
+        }
+    }
+}
+
+impl<T: Transport + Send + 'static> DriveEmulator<T> {
+    /// Runs the emulator on its own thread until its duration is over, [`DriveThread::stop`]
+    /// or `also_stop` is set.
+    pub fn spawn(mut self, also_stop: Arc<AtomicBool>) -> Result<DriveThread> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let faults = self.faults();
+        let view = self.view_handle();
+        let stop2 = stop.clone();
+        self.extra_stop = Some(also_stop);
+        let handle = std::thread::Builder::new()
+            .name("can-sim".into())
+            .spawn(move || self.run(&stop2, &mut |_, _| {}))?;
+        Ok(DriveThread {
+            stop,
+            faults,
+            view,
+            handle,
+        })
+    }
+}

@@ -1,0 +1,4 @@
+//! The library side of the `steerplant` command line: what tests and helpers in the same
+//! process use (the CAN link to the plant bus and the simulator emulator).
+
+pub mod can_link;
