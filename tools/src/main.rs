@@ -9,6 +9,10 @@ mod csv;
 mod plot;
 mod spectral;
 
+// The CAN link lives in the library (tests and the soak helper drive it in-process);
+// `crate::can_link` names it here.
+use steerplant::can_link;
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use rt_core::config::{self, PlantConfig};
@@ -40,6 +44,8 @@ enum Command {
     /// The virtual steering rig (paper Figs 3, 4), controller off.
     #[command(subcommand)]
     Rig(commands::rig::RigTest),
+    /// Simulator emulator: DRIVER_TORQUE from a scenario at 1 kHz, the plant's frames back.
+    Drive(commands::drive::DriveArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -62,6 +68,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Sim(args) => commands::sim::run(&load_config(cli)?, args),
         Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
+        Command::Drive(args) => commands::drive::run(args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(

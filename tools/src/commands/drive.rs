@@ -1,0 +1,143 @@
+//! `steerplant drive`: a simulator emulator on a SocketCAN interface, the example client for
+//! integrators. Sends DRIVER_TORQUE at 1 kHz from a scenario (sine, chirp, step, a scenario
+//! TOML, or a CSV of `time_s,torque_nm[,speed_kmh]`) and VEHICLE_SPEED every 10 ms, receives
+//! the plant's frames, prints a status line periodically and a summary at the end.
+
+use crate::can_link::{self, DriveConfig, DriveEmulator, Recorder, TorqueSource};
+use anyhow::{bail, Context, Result};
+use io_can::{RxFilter, SocketCanTransport};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(clap::Args)]
+pub struct DriveArgs {
+    /// SocketCAN interface (e.g. vcan0, can0). (`loopback` only exists inside a `run` process:
+    /// `steerplant run --can loopback` runs this emulator itself.)
+    #[arg(long, value_name = "IFACE")]
+    pub can: String,
+    /// Scenario: sine, chirp, step, a scenario .toml file, or a .csv of time_s,torque_nm[,speed_kmh].
+    #[arg(long, default_value = "step", value_name = "NAME|FILE")]
+    pub scenario: String,
+    /// Run this long, s (default: the scenario's duration; forever with --repeat).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Start the scenario over at its end.
+    #[arg(long)]
+    pub repeat: bool,
+    /// Record every frame in and out (candump log format).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// DBC (default: the embedded configs/steerplant.dbc).
+    #[arg(long, value_name = "FILE")]
+    pub dbc: Option<PathBuf>,
+    /// Do not send VEHICLE_SPEED.
+    #[arg(long)]
+    pub no_speed: bool,
+    /// Cut the torque stream at this time, s (the plant should raise link-lost).
+    #[arg(long, value_name = "S")]
+    pub cut_at: Option<f64>,
+    /// Length of the cut, s.
+    #[arg(long, value_name = "S", default_value_t = 0.2)]
+    pub cut_for: f64,
+    /// Status line interval, ms (0: none).
+    #[arg(long, value_name = "MS", default_value_t = 500)]
+    pub status_ms: u64,
+    /// Write the summary as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+fn secs(name: &str, v: f64) -> Result<Duration> {
+    if !(v.is_finite() && v >= 0.0) {
+        bail!("--{name} must be a non-negative number of seconds, not {v}");
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+pub fn run(args: &DriveArgs) -> Result<()> {
+    if args.can == can_link::LOOPBACK {
+        bail!(
+            "--can loopback is in-process only: use `steerplant run --can loopback`, which runs \
+             this emulator on the other end of its in-memory link"
+        );
+    }
+    let db = can_link::load_dbc(args.dbc.as_deref())?;
+    let source = TorqueSource::resolve(&args.scenario)?;
+    let mut cfg = DriveConfig::new(source);
+    cfg.duration = args.duration.map(|d| secs("duration", d)).transpose()?;
+    cfg.repeat = args.repeat;
+    cfg.send_speed = !args.no_speed;
+    if let Some(at) = args.cut_at {
+        cfg.cut = Some((secs("cut-at", at)?, secs("cut-for", args.cut_for)?));
+    }
+    if args.status_ms > 0 {
+        cfg.status_every = Duration::from_millis(args.status_ms);
+    }
+    let decoder_ids: Vec<(u32, bool)> = io_can::Layout::from_db(&db)?
+        .outbound()
+        .map(|(_, m)| (m.id, m.extended))
+        .collect();
+    let port = SocketCanTransport::open(&args.can, RxFilter::Exact(&decoder_ids))
+        .with_context(|| format!("opening CAN interface {}", args.can))?;
+    let recorder = match &args.record {
+        Some(p) => Some(Recorder::create(p, &args.can)?),
+        None => None,
+    };
+    let mut emu = DriveEmulator::new(&db, port, cfg, &args.can)?;
+    if let Some(r) = &recorder {
+        emu = emu.with_record(r.sink());
+    }
+    let stop = rt_core::runtime::signal::install_stop_handler()?;
+    println!(
+        "drive: {} on {} ({} s{})",
+        args.scenario,
+        args.can,
+        args.duration
+            .map_or_else(|| "scenario length".to_string(), |d| format!("{d}")),
+        if args.repeat { ", repeated" } else { "" }
+    );
+    let quiet = args.status_ms == 0;
+    let summary = emu.run(stop, &mut |t, v| {
+        if !quiet {
+            println!("{}", v.status_line(t));
+        }
+    })?;
+    drop(emu);
+    let recorded = match recorder {
+        Some(r) => Some(r.finish()?),
+        None => None,
+    };
+    println!("{}", summary.text());
+    if let (Some((n, dropped)), Some(p)) = (recorded, &args.record) {
+        println!("recorded {n} frames to {} ({dropped} dropped)", p.display());
+    }
+    if let Some(path) = &args.json {
+        let v = &summary.view;
+        let json = serde_json::json!({
+            "source": summary.source,
+            "duration_s": summary.duration_s,
+            "ticks": summary.ticks,
+            "skipped": summary.skipped,
+            "sent_torque": summary.sent[0],
+            "sent_speed": summary.sent[1],
+            "tx_errors": summary.tx_errors,
+            "swa_deg": v.swa_rad.to_degrees(),
+            "swa_min_deg": v.swa_min_rad.to_degrees(),
+            "swa_max_deg": v.swa_max_rad.to_degrees(),
+            "rack_mm": v.rack_position_m * 1000.0,
+            "rack_force_n": v.rack_force_n,
+            "mode": v.mode,
+            "can_faults": v.can_faults,
+            "can_faults_seen": v.can_faults_seen,
+            "plant_faults": v.plant_faults,
+            "frames": v.frames,
+            "bad_crc": v.bad_crc,
+            "link_lost_rises": v.link_lost_rises,
+            "link_lost_after_cut_ms": v.link_lost_after_cut_ns.map(|d| d as f64 / 1e6),
+            "diag": v.diag,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
