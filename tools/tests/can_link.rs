@@ -1,0 +1,512 @@
+//! The CAN link against a fake EPAS publisher on the plant bus, over the in-memory loopback:
+//! frame in -> DriverCommand, EPAS payload -> output frames, error counting, link-lost and
+//! recovery, record/replay, end-to-end latency and no allocation on the link thread.
+
+use io_can::{
+    candump, fault, Database, DriverEncoder, Frame, LoopbackEnd, PlantDecoder, PlantMessage,
+    Transport,
+};
+use rt_core::bus::{Bus, DriverCommand, EpasStatePayload, PlantStatusPayload};
+use rt_core::config::PlantConfig;
+use rt_core::runtime::timer::PeriodicTimer;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use steerplant::can_link::{self, CanOptions, DriveConfig, DriveEmulator, PlantView, TorqueSource};
+
+#[global_allocator]
+static ALLOC: rt_core::runtime::alloc::CountingAllocator =
+    rt_core::runtime::alloc::CountingAllocator;
+
+fn prefix(name: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "sp-canlink-{}-{}-{name}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn config() -> PlantConfig {
+    let mut c = PlantConfig::embedded_default();
+    c.runtime.lock_memory = false;
+    c.runtime.prefault_stack_kib = 64;
+    c
+}
+
+fn db() -> Database {
+    Database::parse(io_can::DEFAULT_DBC).unwrap()
+}
+
+/// A stand-in for the EPAS loop: every 1 ms it reads the newest DriverCommand and publishes an
+/// EpasStatePayload (SWA = 0.1 rad/Nm x torque, rack = 1 mm/Nm, force = 100 N/Nm) that carries
+/// the command's rx time, plus a PlantStatusPayload in RUN.
+struct FakeEpas {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<()>,
+}
+
+impl FakeEpas {
+    fn start(prefix: &str) -> FakeEpas {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s2, p) = (stop.clone(), prefix.to_string());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let handle = std::thread::spawn(move || {
+            let bus = Bus::with_node_name(&p, "fake-epas").unwrap();
+            let cmd = bus.reader::<DriverCommand>().unwrap();
+            let mut epas = bus.writer::<EpasStatePayload>().unwrap();
+            let mut status = bus.writer::<PlantStatusPayload>().unwrap();
+            tx.send(()).unwrap();
+            let mut timer = PeriodicTimer::monotonic(1_000_000);
+            while !s2.load(Ordering::Acquire) {
+                let tick = timer.wait();
+                let c = cmd.read();
+                let tq = c.steering_torque;
+                epas.publish(EpasStatePayload {
+                    step: tick.step,
+                    swa: 0.1 * tq,
+                    swa_rate: 0.5 * tq,
+                    rack_position: 0.001 * tq,
+                    rack_force: 100.0 * tq,
+                    source_rx_time_ns: c.rx_time_ns,
+                    ..Default::default()
+                });
+                status.publish(PlantStatusPayload {
+                    step: tick.step,
+                    mode: 1,
+                    fault_bits: 0x5,
+                    epas_overruns: 7,
+                    epas_ticks: tick.step,
+                    ..Default::default()
+                });
+            }
+        });
+        rx.recv().unwrap();
+        FakeEpas { stop, handle }
+    }
+    fn stop(self) {
+        self.stop.store(true, Ordering::Release);
+        self.handle.join().unwrap();
+    }
+}
+
+fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    None
+}
+
+fn constant(torque: f64) -> TorqueSource {
+    TorqueSource::from_csv(
+        "const.csv",
+        &format!("time_s,torque_nm\n0,{torque}\n1000,{torque}\n"),
+    )
+    .unwrap()
+}
+
+#[test]
+fn frame_in_becomes_a_driver_command() {
+    let p = prefix("in");
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, mut sim) =
+        can_link::start_loopback(&config(), &p, &CanOptions::default(), stop.clone()).unwrap();
+    let bus = Bus::with_node_name(&p, "test").unwrap();
+    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut enc = DriverEncoder::new(&db()).unwrap();
+    let sent_at = io_can::monotonic_ns();
+    for _ in 0..3 {
+        sim.send(&enc.driver_torque(1.234)).unwrap();
+    }
+    sim.send(&enc.vehicle_speed(Some(20.0)).unwrap()).unwrap();
+    sim.send(&enc.adas_request(1.5, true).unwrap()).unwrap();
+    let c = wait_for(Duration::from_secs(2), || {
+        let c = cmd.read();
+        (c.speed_override_valid == 1 && c.external_enable == 1).then_some(c)
+    })
+    .expect("no DriverCommand with the frames' values on the bus");
+    assert!((c.steering_torque - 1.234).abs() < 1e-9, "{c:?}");
+    assert!((c.vehicle_speed_override - 20.0).abs() < 0.01, "{c:?}");
+    assert!((c.external_request - 1.5).abs() < 1e-9, "{c:?}");
+    assert_eq!(c.alive, 2, "third DRIVER_TORQUE carries counter 2");
+    assert_eq!(c.link_lost, 0);
+    assert!(c.rx_time_ns >= sent_at, "rx time {c:?}");
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    assert_eq!(r.frames_in, 5);
+    assert_eq!(r.bridge.rx_accepted, 5);
+    drop(sim);
+}
+
+fn drain(sim: &mut LoopbackEnd, dec: &PlantDecoder, view: &mut PlantView) {
+    while let Ok(Some(rx)) = sim.try_recv() {
+        view_on(view, dec, &rx.frame);
+    }
+}
+
+fn view_on(view: &mut PlantView, dec: &PlantDecoder, f: &Frame) {
+    if let Some(d) = dec.decode(f) {
+        assert!(d.crc_ok, "plant frame with a bad CRC: {f:?}");
+        match d.msg {
+            PlantMessage::SteeringState {
+                swa_rad,
+                swa_rate_rad_s,
+            } => {
+                view.frames[0] += 1;
+                view.swa_rad = swa_rad;
+                view.swa_rate_rad_s = swa_rate_rad_s;
+            }
+            PlantMessage::RackState {
+                position_m,
+                force_n,
+            } => {
+                view.frames[1] += 1;
+                view.rack_position_m = position_m;
+                view.rack_force_n = force_n;
+            }
+            PlantMessage::PlantStatus {
+                mode,
+                can_faults,
+                plant_faults,
+                overruns,
+            } => {
+                view.frames[2] += 1;
+                view.mode = mode;
+                view.can_faults = can_faults;
+                view.can_faults_seen |= can_faults;
+                view.plant_faults = plant_faults;
+                view.overruns = overruns;
+            }
+            PlantMessage::PlantDiag { .. } => view.frames[3] += 1,
+        }
+    }
+}
+
+#[test]
+fn epas_payload_goes_out_as_frames() {
+    let p = prefix("out");
+    let epas = FakeEpas::start(&p);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, mut sim) =
+        can_link::start_loopback(&config(), &p, &CanOptions::default(), stop.clone()).unwrap();
+    let dec = PlantDecoder::new(&db()).unwrap();
+    let mut enc = DriverEncoder::new(&db()).unwrap();
+    let mut view = PlantView::default();
+    // 2 Nm for 400 ms at 1 kHz.
+    let mut timer = PeriodicTimer::monotonic(1_000_000);
+    for _ in 0..400 {
+        timer.wait();
+        sim.send(&enc.driver_torque(2.0)).unwrap();
+        drain(&mut sim, &dec, &mut view);
+    }
+    assert!(
+        (view.swa_rad - 0.2).abs() < 0.05_f64.to_radians(),
+        "{view:?}"
+    );
+    assert!(
+        (view.swa_rate_rad_s - 1.0).abs() < 0.1_f64.to_radians(),
+        "{view:?}"
+    );
+    assert!((view.rack_position_m - 0.002).abs() < 5e-6, "{view:?}");
+    // No chassis on this bus: RS_Force falls back to the EPAS payload's rack force.
+    assert!((view.rack_force_n - 200.0).abs() <= 1.0, "{view:?}");
+    assert_eq!(view.mode, 1);
+    assert_eq!(view.plant_faults, 0x5);
+    assert_eq!(view.overruns, 7);
+    assert_eq!(view.can_faults & fault::LINK_LOST, 0);
+    // Rates: STEERING/RACK every 1 ms, STATUS every 10 ms, DIAG every 100 ms, relative to
+    // each other (the link started sending before the loop above and the loop itself runs a
+    // little longer than 400 ms on a shared VM).
+    let (st, status, diag) = (view.frames[0] as f64, view.frames[2] as f64, view.frames[3]);
+    assert!(st > 300.0 && st < 500.0, "{view:?}");
+    assert!((view.frames[1] as f64 - st).abs() <= 2.0, "{view:?}");
+    assert!((status - st / 10.0).abs() <= 3.0, "{view:?}");
+    assert!((3..=6).contains(&diag), "{view:?}");
+    assert_eq!(
+        link.live().locked.load(Ordering::Relaxed),
+        1,
+        "EPAS grid not locked"
+    );
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    epas.stop();
+    let e = r.e2e_percentiles;
+    eprintln!("{}", r.table());
+    assert!(e.count > 300, "e2e samples {e:?}");
+    // Frame received -> output of the tick that consumed it: under two periods on an idle
+    // machine; generous for a shared VM.
+    assert!(e.p50 < 2_000_000, "e2e {e:?}");
+    assert!(r.late_epas < 40, "late EPAS {}", r.late_epas);
+    assert!(!r.e2e_hlog.is_empty());
+    if rt_core::runtime::alloc::is_installed() {
+        assert_eq!(
+            r.allocations, 0,
+            "allocations on the link thread after warm-up"
+        );
+    }
+    let dir = std::env::temp_dir().join(&p);
+    r.write_files(&dir).unwrap();
+    let pct = std::fs::read_to_string(dir.join("can.e2e.percentiles.txt")).unwrap();
+    assert!(pct.contains("Percentile"), "{pct}");
+    assert!(std::fs::metadata(dir.join("can.e2e.hlog")).unwrap().len() > 100);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn every_injected_error_is_counted_and_flagged() {
+    let p = prefix("err");
+    let epas = FakeEpas::start(&p);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, sim) =
+        can_link::start_loopback(&config(), &p, &CanOptions::default(), stop.clone()).unwrap();
+    let mut cfg = DriveConfig::new(constant(1.0));
+    cfg.duration = Some(Duration::from_millis(900));
+    let emu = DriveEmulator::new(&db(), sim, cfg, "loopback").unwrap();
+    let faults = emu.faults();
+    let drive = emu.spawn(stop.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    faults.corrupt_crc(3);
+    std::thread::sleep(Duration::from_millis(50));
+    faults.wrong_dlc(2);
+    std::thread::sleep(Duration::from_millis(50));
+    faults.jump_counter(4);
+    std::thread::sleep(Duration::from_millis(50));
+    faults.burst_unknown(5, 0x7AB);
+    std::thread::sleep(Duration::from_millis(50));
+    faults.out_of_range_torque(2, 30_000);
+    let summary = drive.join().unwrap();
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    epas.stop();
+    let b = r.bridge;
+    assert_eq!(b.crc_errors, 3, "{b:?}");
+    assert_eq!(b.dlc_errors, 2, "{b:?}");
+    assert_eq!(b.unknown_ids, 5, "{b:?}");
+    assert_eq!(b.range_errors, 2, "{b:?}");
+    // The dropped CRC and DLC frames used up counter values too: the next good frame after
+    // each group is a jump (3, 2), then the injected jump of 4 skipped values.
+    assert_eq!(b.lost_frames, 3 + 2 + 4, "{b:?}");
+    assert_eq!(b.counter_errors, 3, "{b:?}");
+    assert_eq!(b.dropped, 3 + 2 + 5, "{b:?}");
+    assert_eq!(b.link_lost_events, 0, "{b:?}");
+    let seen = summary.view.can_faults_seen;
+    for bit in [
+        fault::CRC_ERROR,
+        fault::DLC_ERROR,
+        fault::COUNTER_ERROR,
+        fault::UNKNOWN_ID,
+        fault::RANGE_ERROR,
+    ] {
+        assert_ne!(
+            seen & bit,
+            0,
+            "PS_CanFaults bit {bit:#x} never reported ({seen:#x})"
+        );
+    }
+    let diag = summary.view.diag.expect("PLANT_DIAG received");
+    assert_eq!(diag[1], 3, "PD_CrcErrors {diag:?}");
+    assert_eq!(diag[3], 2, "PD_DlcErrors {diag:?}");
+    assert_eq!(summary.injected.crc, 3);
+}
+
+#[test]
+fn cut_torque_raises_link_lost_fades_and_recovers() {
+    let p = prefix("cut");
+    let epas = FakeEpas::start(&p);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, sim) =
+        can_link::start_loopback(&config(), &p, &CanOptions::default(), stop.clone()).unwrap();
+    let bus = Bus::with_node_name(&p, "test").unwrap();
+    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cfg = DriveConfig::new(constant(2.0));
+    cfg.duration = Some(Duration::from_millis(1000));
+    let emu = DriveEmulator::new(&db(), sim, cfg, "loopback").unwrap();
+    let faults = emu.faults();
+    let drive = emu.spawn(stop.clone()).unwrap();
+    wait_for(Duration::from_secs(1), || {
+        ((cmd.read().steering_torque - 2.0).abs() < 1e-9).then_some(())
+    })
+    .expect("torque 2 Nm on the bus");
+    std::thread::sleep(Duration::from_millis(100));
+    let cut = Instant::now();
+    faults.cut_torque(Duration::from_millis(300));
+    // Link-lost within the 50 ms timeout plus a tick (and some slack for this VM), not before.
+    let lost = wait_for(Duration::from_millis(200), || {
+        (cmd.read().link_lost == 1).then(Instant::now)
+    })
+    .expect("link-lost never raised on the bus");
+    let after = lost - cut;
+    assert!(
+        after >= Duration::from_millis(48),
+        "link-lost too early: {after:?}"
+    );
+    assert!(
+        after <= Duration::from_millis(51 + 15),
+        "link-lost late: {after:?}"
+    );
+    let c = cmd.read();
+    assert_ne!(c.can_faults & fault::LINK_LOST, 0, "{c:?}");
+    // Fades to zero over the 100 ms fade time.
+    std::thread::sleep(Duration::from_millis(40));
+    let mid = cmd.read().steering_torque;
+    assert!(mid > 0.0 && mid < 2.0, "fading torque {mid}");
+    std::thread::sleep(Duration::from_millis(90));
+    let c = cmd.read();
+    assert_eq!(c.steering_torque, 0.0, "{c:?}");
+    assert_eq!(c.link_lost, 1);
+    // Recovery when the frames return.
+    let back = wait_for(Duration::from_millis(400), || {
+        let c = cmd.read();
+        (c.link_lost == 0 && (c.steering_torque - 2.0).abs() < 1e-9).then_some(c)
+    });
+    assert!(back.is_some(), "no recovery after the cut");
+    let summary = drive.join().unwrap();
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    epas.stop();
+    assert_eq!(r.link_lost_events, 1, "{:?}", r.bridge);
+    // The simulator saw it in PLANT_STATUS too, within timeout + one status period (10 ms).
+    let v = summary.view;
+    assert_eq!(v.link_lost_rises, 1, "{v:?}");
+    let d = v.link_lost_after_cut_ns.expect("rise after the cut");
+    assert!(
+        d <= 75_000_000,
+        "PLANT_STATUS link-lost {} ms after the cut",
+        d as f64 / 1e6
+    );
+    assert_eq!(
+        v.can_faults & fault::LINK_LOST,
+        0,
+        "cleared at the end: {v:?}"
+    );
+}
+
+#[test]
+fn record_then_replay_drives_the_same_frames() {
+    let p = prefix("rec");
+    let dir = std::env::temp_dir().join(&p);
+    std::fs::create_dir_all(&dir).unwrap();
+    let rec1 = dir.join("live.log");
+    let rec2 = dir.join("replayed.log");
+    {
+        let epas = FakeEpas::start(&p);
+        let stop = Arc::new(AtomicBool::new(false));
+        let opts = CanOptions {
+            record: Some(rec1.clone()),
+            ..CanOptions::default()
+        };
+        let (link, sim) = can_link::start_loopback(&config(), &p, &opts, stop.clone()).unwrap();
+        let mut cfg = DriveConfig::new(TorqueSource::resolve("sine").unwrap());
+        cfg.duration = Some(Duration::from_millis(500));
+        let emu = DriveEmulator::new(&db(), sim, cfg, "loopback").unwrap();
+        let drive = emu.spawn(stop.clone()).unwrap();
+        drive.join().unwrap();
+        stop.store(true, Ordering::Release);
+        let r = link.join().unwrap();
+        epas.stop();
+        assert!(r.recorded > 900, "recorded {}", r.recorded);
+        assert_eq!(r.record_dropped, 0);
+    }
+    let live = candump::read_file(&rec1).unwrap();
+    let inbound = |recs: &[candump::LogRecord]| -> Vec<(u64, Frame)> {
+        recs.iter()
+            .filter(|r| r.direction == Some(candump::Direction::Rx))
+            .map(|r| (r.timestamp_ns, r.frame))
+            .collect()
+    };
+    let live_in = inbound(&live);
+    assert!(live
+        .iter()
+        .any(|r| r.direction == Some(candump::Direction::Tx)));
+    assert!(live_in.len() > 450, "{} inbound frames", live_in.len());
+
+    let p2 = prefix("replay");
+    let epas = FakeEpas::start(&p2);
+    let stop = Arc::new(AtomicBool::new(false));
+    let opts = CanOptions {
+        replay: Some(rec1.clone()),
+        record: Some(rec2.clone()),
+        ..CanOptions::default()
+    };
+    let link = can_link::start(&config(), &p2, &opts, stop.clone()).unwrap();
+    let bus = Bus::with_node_name(&p2, "test").unwrap();
+    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut max_torque: f64 = 0.0;
+    wait_for(Duration::from_secs(3), || {
+        max_torque = max_torque.max(cmd.read().steering_torque.abs());
+        link.replay_finished().then_some(())
+    })
+    .expect("replay did not finish");
+    std::thread::sleep(Duration::from_millis(20));
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    epas.stop();
+    assert!(
+        max_torque > 0.5,
+        "replayed torque never reached the bus ({max_torque})"
+    );
+    assert_eq!(r.replayed as usize, live_in.len());
+    assert_eq!(
+        r.bridge.crc_errors + r.bridge.counter_errors,
+        0,
+        "{:?}",
+        r.bridge
+    );
+    let replayed_in = inbound(&candump::read_file(&rec2).unwrap());
+    assert_eq!(replayed_in.len(), live_in.len());
+    for (a, b) in live_in.iter().zip(&replayed_in) {
+        assert_eq!(a.1, b.1, "replayed frames differ");
+    }
+    // Recorded timing: the span matches within a few ms.
+    let span = |v: &[(u64, Frame)]| v.last().unwrap().0 - v[0].0;
+    let (s1, s2) = (span(&live_in) as f64, span(&replayed_in) as f64);
+    assert!((s1 - s2).abs() < 20e6, "spans {s1} vs {s2} ns");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn start_with_loopback_runs_its_own_emulator() {
+    let p = prefix("lb");
+    let epas = FakeEpas::start(&p);
+    let stop = Arc::new(AtomicBool::new(false));
+    let opts = CanOptions {
+        iface: Some(can_link::LOOPBACK.into()),
+        ..CanOptions::default()
+    };
+    let link = can_link::start(&config(), &p, &opts, stop.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    epas.stop();
+    let sim = r.sim.clone().expect("the loopback emulator's summary");
+    assert!(sim.sent[0] > 200, "{}", sim.text());
+    assert!(sim.view.frames[0] > 200, "{}", sim.text());
+    assert!(r.frames_in > 200 && r.frames_out > 200, "{}", r.table());
+}
+
+#[test]
+fn bad_iface_and_missing_source_are_errors() {
+    let stop = Arc::new(AtomicBool::new(false));
+    let e = can_link::start(
+        &config(),
+        &prefix("bad"),
+        &CanOptions::default(),
+        stop.clone(),
+    )
+    .err()
+    .expect("no source must fail");
+    assert!(format!("{e:#}").contains("--can"), "{e:#}");
+    let opts = CanOptions {
+        iface: Some("nosuchcan7".into()),
+        ..CanOptions::default()
+    };
+    let e = can_link::start(&config(), &prefix("bad"), &opts, stop)
+        .err()
+        .expect("a missing interface must fail");
+    assert!(format!("{e:#}").contains("nosuchcan7"), "{e:#}");
+}
