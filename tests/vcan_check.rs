@@ -353,9 +353,224 @@ fn link_lost(c: &Ctx) -> Result<String, String> {
     ))
 }
 
+// ------------------------------------------------------------------ plant log analysis
+
+/// One frame of a candump log, decoded.
+struct Logged {
+    t: u64,
+    frame: Frame,
+}
+
+fn torque_of(db: &Database, f: &Frame) -> Option<f64> {
+    let m = db.message("DRIVER_TORQUE")?;
+    if f.id != m.id || f.extended != m.extended || f.dlc != m.dlc {
+        return None;
+    }
+    Some(m.signal("DT_Torque")?.decode(&f.data).value)
+}
+
+fn crc_ok(db: &Database, f: &Frame) -> bool {
+    db.messages
+        .iter()
+        .find(|m| m.id == f.id && m.extended == f.extended)
+        .and_then(|m| io_can::e2e::E2e::of(m).ok().flatten())
+        .is_none_or(|e| matches!(e.check(f), io_can::e2e::E2eCheck::Ok(_)))
+}
+
+/// Checks a candump log (`candump -L`) of `steerplant run --can` driven by
+/// `steerplant drive --scenario step --cut-at ...`, plus one DRIVER_TORQUE with a bad CRC sent
+/// with cansend at the end: the plant's behaviour seen purely from the bus.
+fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, String>)> {
+    let recs = match io_can::candump::read_file(path) {
+        Ok(r) => r,
+        Err(err) => return vec![("plant_log", Err(format!("reading {path}: {err}")))],
+    };
+    let dec = PlantDecoder::new(db).expect("decoder");
+    let log: Vec<Logged> = recs
+        .iter()
+        .map(|r| Logged {
+            t: r.timestamp_ns,
+            frame: r.frame,
+        })
+        .collect();
+    let mut out = Vec::new();
+    let torque: Vec<(u64, f64, bool)> = log
+        .iter()
+        .filter_map(|l| torque_of(db, &l.frame).map(|tq| (l.t, tq, crc_ok(db, &l.frame))))
+        .collect();
+    let plant: Vec<(u64, PlantMessage, bool)> = log
+        .iter()
+        .filter_map(|l| dec.decode(&l.frame).map(|d| (l.t, d.msg, d.crc_ok)))
+        .collect();
+    let bad_plant = plant.iter().filter(|p| !p.2).count();
+    let n_swa = plant
+        .iter()
+        .filter(|p| matches!(p.1, PlantMessage::SteeringState { .. }))
+        .count();
+    out.push((
+        "plant_frames",
+        if n_swa > 100 && bad_plant == 0 {
+            Ok(format!(
+                "{} frames logged: {} DRIVER_TORQUE, {} plant frames ({n_swa} STEERING_STATE), all plant CRCs good",
+                log.len(),
+                torque.len(),
+                plant.len()
+            ))
+        } else {
+            Err(format!(
+                "{} plant frames, {n_swa} STEERING_STATE, {bad_plant} with a bad CRC",
+                plant.len()
+            ))
+        },
+    ));
+    let swa_at = |from: u64, to: u64| -> Vec<f64> {
+        plant
+            .iter()
+            .filter(|p| p.0 >= from && p.0 < to)
+            .filter_map(|p| match p.1 {
+                PlantMessage::SteeringState { swa_rad, .. } => Some(swa_rad.to_degrees()),
+                _ => None,
+            })
+            .collect()
+    };
+    // The longest gap in the valid torque stream: the drive's --cut-at (a slow guest may
+    // leave shorter gaps too; the end of the drive is not a gap).
+    let good: Vec<&(u64, f64, bool)> = torque.iter().filter(|t| t.2).collect();
+    let cut: Option<(u64, u64)> = good
+        .windows(2)
+        .map(|w| (w[0].0, w[1].0))
+        .filter(|g| g.1 - g.0 > 100 * MS)
+        .max_by_key(|g| g.1 - g.0);
+    // Torque step: positive torque must move SWA positive (left).
+    let step = good.iter().find(|t| t.1 > 1.0).map(|t| t.0);
+    out.push((
+        "plant_steer",
+        match step {
+            None => Err("no DRIVER_TORQUE above 1 Nm in the log".into()),
+            Some(t_step) => {
+                let end = cut.map_or(t_step + 2000 * MS, |g| g.0);
+                let before = swa_at(t_step.saturating_sub(300 * MS), t_step);
+                let after = swa_at(t_step, end);
+                let b = before.iter().sum::<f64>() / before.len().max(1) as f64;
+                let max = after.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let min = after.iter().cloned().fold(f64::INFINITY, f64::min);
+                let last = after.last().copied().unwrap_or(f64::NAN);
+                let detail = format!(
+                    "torque step at {:.3} s: SWA {b:+.2} deg before, {last:+.2} deg after {:.0} ms (range {min:+.2}..{max:+.2}, {} samples)",
+                    t_step as f64 / 1e9 % 1000.0,
+                    (end - t_step) as f64 / 1e6,
+                    after.len()
+                );
+                if after.len() > 50 && last - b > 1.0 && max > 0.5 && min > b - 0.5 {
+                    Ok(detail)
+                } else {
+                    Err(detail)
+                }
+            }
+        },
+    ));
+    // Link-lost: the first gap (the drive's --cut-at) must raise PS_CanFaults bit 0 in
+    // PLANT_STATUS after the 50 ms timeout (plus a status period and TCG jitter), not before,
+    // and clear it once the frames return.
+    let status: Vec<(u64, u16)> = plant
+        .iter()
+        .filter_map(|p| match p.1 {
+            PlantMessage::PlantStatus { can_faults, .. } => Some((p.0, can_faults)),
+            _ => None,
+        })
+        .collect();
+    out.push((
+        "plant_link_lost",
+        match cut {
+            None => Err("no gap over 100 ms in the torque stream (was --cut-at given?)".into()),
+            Some((last, resumed)) => {
+                let raised = status
+                    .iter()
+                    .find(|s| s.0 > last && s.1 & fault::LINK_LOST != 0)
+                    .map(|s| s.0);
+                let early = status
+                    .iter()
+                    .any(|s| s.0 > last && s.0 < last + 45 * MS && s.1 & fault::LINK_LOST != 0);
+                let cleared = status
+                    .iter()
+                    .find(|s| s.0 > resumed && s.1 & fault::LINK_LOST == 0)
+                    .map(|s| s.0);
+                match (raised, cleared) {
+                    (Some(r), Some(c)) => {
+                        let d = (r - last) as f64 / 1e6;
+                        let rc = (c - resumed) as f64 / 1e6;
+                        let detail = format!(
+                            "gap of {:.0} ms: PLANT_STATUS link-lost {d:.1} ms after the last frame (timeout 50 ms), cleared {rc:.1} ms after the frames returned",
+                            (resumed - last) as f64 / 1e6
+                        );
+                        if !early && d <= 100.0 && rc <= 100.0 {
+                            Ok(detail)
+                        } else {
+                            Err(detail)
+                        }
+                    }
+                    (r, c) => Err(format!("link-lost raised {r:?}, cleared {c:?}")),
+                }
+            }
+        },
+    ));
+    // The bad-CRC frame sent with cansend: counted in PLANT_DIAG and flagged in PLANT_STATUS.
+    let bad = torque.iter().find(|t| !t.2).map(|t| t.0);
+    out.push((
+        "plant_bad_crc",
+        match bad {
+            None => Err("no DRIVER_TORQUE with a bad CRC in the log (cansend?)".into()),
+            Some(tb) => {
+                let diag = |f: &dyn Fn(u64) -> bool| {
+                    plant.iter().filter(|p| f(p.0)).find_map(|p| match p.1 {
+                        PlantMessage::PlantDiag { crc_errors, .. } => Some(crc_errors),
+                        _ => None,
+                    })
+                };
+                let before = plant.iter().filter(|p| p.0 < tb).rev().find_map(|p| match p.1 {
+                    PlantMessage::PlantDiag { crc_errors, .. } => Some(crc_errors),
+                    _ => None,
+                });
+                let after = diag(&|t| t > tb + 10 * MS);
+                let flagged = status
+                    .iter()
+                    .any(|s| s.0 > tb && s.0 < tb + 100 * MS && s.1 & fault::CRC_ERROR != 0);
+                let detail = format!(
+                    "PD_CrcErrors {before:?} -> {after:?}, PS_CanFaults CRC_ERROR flagged: {flagged}"
+                );
+                match (before, after) {
+                    (Some(b), Some(a)) if a.wrapping_sub(b) == 1 && flagged => Ok(detail),
+                    _ => Err(detail),
+                }
+            }
+        },
+    ));
+    out
+}
+
 fn main() {
-    let iface = std::env::args().nth(1).unwrap_or_else(|| "vcan0".into());
     let db = Database::parse(DEFAULT_DBC).expect("default DBC");
+    if std::env::args().nth(1).as_deref() == Some("plant-log") {
+        let path = std::env::args()
+            .nth(2)
+            .unwrap_or_else(|| "/tmp/can.log".into());
+        let (mut pass, mut fail) = (0, 0);
+        for (name, r) in plant_log(&path, &db) {
+            match r {
+                Ok(d) => {
+                    pass += 1;
+                    println!("VCAN-CHECK {name} PASS {d}");
+                }
+                Err(d) => {
+                    fail += 1;
+                    println!("VCAN-CHECK {name} FAIL {}", d.replace('\n', " | "));
+                }
+            }
+        }
+        println!("VCAN-CHECK-DONE pass={pass} fail={fail}");
+        std::process::exit(if fail == 0 { 0 } else { 1 });
+    }
+    let iface = std::env::args().nth(1).unwrap_or_else(|| "vcan0".into());
     let ctx = Ctx { iface, db };
     let checks: [(&str, Check); 6] = [
         ("roundtrip", roundtrip),

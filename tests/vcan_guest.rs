@@ -6,9 +6,22 @@
 //! unpacked kernel image in $STEERPLANT_VCAN_DIR or /var/cache/steerplant-vcan). Missing
 //! prerequisites skip the test with a loud message on stderr; with `CI` set they fail it.
 //!
-//! To run more binaries in the guest (e.g. `steerplant run --can vcan0` and
-//! `steerplant drive`), build a [`Guest`] with `.bin(path)` for each binary and a `.script`
-//! that runs them and prints `VCAN-CHECK <name> PASS|FAIL <detail>` lines.
+//! One boot runs everything: the io-can checks (`vcan_check vcan0`), then the plant over
+//! vcan0: `steerplant run --can vcan0 --duration N` in the background, `candump -L vcan0` to a
+//! log, `steerplant drive --can vcan0 --scenario step --cut-at ...` (a 2 Nm torque step, then
+//! a 400 ms cut of the torque stream), one DRIVER_TORQUE with a bad CRC sent with `cansend`,
+//! and `vcan_check plant-log` on the candump log: positive torque moves STEERING_STATE's SWA
+//! positive, the cut raises PS_CanFaults LINK_LOST in PLANT_STATUS after the 50 ms timeout and
+//! clears it when the frames return, and the bad CRC is counted in PLANT_DIAG and flagged in
+//! PLANT_STATUS.
+//!
+//! The steerplant binary: `$STEERPLANT_BIN`, else `steerplant` next to the test's own
+//! `vcan_check` (target/<profile>/steerplant, built by `cargo test --workspace [--release]`
+//! because the steerplant package has integration tests; or `cargo build [--release] -p
+//! steerplant`). When that binary's `run --help` lacks `--can` (the RT plant's `run` is not
+//! merged yet), the test fails in CI; outside CI the plant checks run against
+//! `examples/can_fake_plant` (the same CAN link, a fake first-order plant) and say so loudly,
+//! or are skipped loudly when that is missing too.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -106,6 +119,7 @@ pub struct Guest {
     files: Vec<(PathBuf, String)>,
     script: String,
     timeout: Duration,
+    smp: u32,
 }
 
 /// What came back on the serial console.
@@ -130,7 +144,14 @@ impl Guest {
             files: Vec::new(),
             script: String::new(),
             timeout: Duration::from_secs(300),
+            smp: 1,
         }
+    }
+
+    /// Virtual CPUs (default 1).
+    pub fn smp(mut self, n: u32) -> Guest {
+        self.smp = n.max(1);
+        self
     }
 
     /// A host binary for the guest's /bin (its shared libraries come along).
@@ -188,7 +209,8 @@ impl Guest {
 
         let start = Instant::now();
         let mut child = Command::new("qemu-system-x86_64")
-            .args(["-accel", "tcg", "-cpu", "max", "-m", "512", "-smp", "1"])
+            .args(["-accel", "tcg", "-cpu", "max", "-m", "512"])
+            .args(["-smp", &self.smp.to_string()])
             .args([
                 "-nodefaults",
                 "-no-user-config",
@@ -283,15 +305,166 @@ impl Guest {
     }
 }
 
+/// Says something on stderr that the test harness does not swallow.
+fn loud(text: &str) {
+    use std::io::Write;
+    let banner = format!(
+        "\n################################################################\n\
+         {}\n################################################################\n\n",
+        text.lines()
+            .map(|l| format!("## {l}"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    let _ = std::io::stderr().write_all(banner.as_bytes());
+}
+
+/// The steerplant binary (see the module documentation).
+fn steerplant_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("STEERPLANT_BIN") {
+        return PathBuf::from(p);
+    }
+    profile_dir().join("steerplant")
+}
+
+/// target/<profile>, where cargo put this test's `vcan_check`.
+fn profile_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_vcan_check"))
+        .parent()
+        .expect("profile dir")
+        .to_path_buf()
+}
+
+/// True when `bin run --help` offers `--can`.
+fn run_has_can(bin: &Path) -> Result<bool, String> {
+    let out = Command::new(bin)
+        .args(["run", "--help"])
+        .output()
+        .map_err(|e| format!("{}: {e}", bin.display()))?;
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    Ok(out.status.success() && text.contains("--can"))
+}
+
+/// How the plant part of the guest runs.
+enum Plant {
+    /// `steerplant run --can vcan0`.
+    Real(PathBuf),
+    /// `can_fake_plant --can vcan0` (the link without the RT plant).
+    Fake(PathBuf, PathBuf),
+}
+
+fn plant() -> Option<Plant> {
+    let bin = steerplant_bin();
+    let has_can = if bin.is_file() {
+        run_has_can(&bin)
+    } else {
+        Err(format!("{} not built", bin.display()))
+    };
+    match has_can {
+        Ok(true) => return Some(Plant::Real(bin)),
+        Ok(false) | Err(_) if in_ci() => panic!(
+            "socketcan_in_a_qemu_guest: {} cannot run the plant on CAN ({}): the guest test \
+             needs `steerplant run --can IFACE` (build with `cargo test --workspace --release` \
+             or set STEERPLANT_BIN)",
+            bin.display(),
+            match &has_can {
+                Ok(_) => "`run --help` has no --can".to_string(),
+                Err(e) => e.clone(),
+            }
+        ),
+        _ => {}
+    }
+    let why = match has_can {
+        Ok(_) => format!("{} has no `run --can` yet", bin.display()),
+        Err(e) => e,
+    };
+    let fake = profile_dir().join("examples").join("can_fake_plant");
+    if bin.is_file() && fake.is_file() {
+        loud(&format!(
+            "socketcan_in_a_qemu_guest: the plant checks run against the FAKE plant\n\
+             ({}) because {why}.\nWith CI set this fails.",
+            fake.display()
+        ));
+        Some(Plant::Fake(bin, fake))
+    } else {
+        loud(&format!(
+            "SKIPPED the plant checks of socketcan_in_a_qemu_guest: {why}\n\
+             (and no examples/can_fake_plant). Build: cargo build --release -p steerplant \
+             --bins --examples"
+        ));
+        None
+    }
+}
+
+/// The guest script of the plant part; `$PLANT` is the plant command.
+const PLANT_SCRIPT: &str = r#"
+# iceoryx2 (the plant bus) needs shared memory.
+mkdir -p /dev/shm && mount -t tmpfs shm /dev/shm
+# The plant's loops are SCHED_FIFO; under TCG a tick can take longer than its period. Cap
+# real-time tasks at 50 % of the CPU so drive, candump and cansend keep running.
+echo 500000 > /proc/sys/kernel/sched_rt_runtime_us
+candump -L vcan0 > /tmp/can.log &
+CD=$!
+$PLANT > /tmp/run.log 2>&1 &
+RUN=$!
+sleep 3
+# 2 Nm step at 0.5 s; the torque stream is cut at 2.0 s for 400 ms; ends at 3.0 s.
+steerplant drive --can vcan0 --scenario step --duration 3 --cut-at 2.0 --cut-for 0.4 \
+    --status-ms 1000 --json /tmp/drive.json
+echo "VCAN-GUEST drive-exit $?"
+sleep 1
+# A DRIVER_TORQUE (counter 1, 10 Nm) whose CRC byte is 00 instead of B6.
+cansend vcan0 100#00011027
+sleep 1
+kill -INT $RUN
+wait $RUN
+echo "VCAN-GUEST run-exit $?"
+kill $CD
+sed 's/^/run| /' /tmp/run.log
+sed 's/^/drive-json| /' /tmp/drive.json
+echo "VCAN-GUEST candump lines $(wc -l < /tmp/can.log)"
+vcan_check plant-log /tmp/can.log
+"#;
+
 #[test]
 fn socketcan_in_a_qemu_guest() {
     if !prerequisites_or_skip("socketcan_in_a_qemu_guest") {
         return;
     }
-    let run = Guest::new("io-can")
-        .bin(env!("CARGO_BIN_EXE_vcan_check"))
-        .script("vcan_check vcan0")
-        .boot();
+    let plant = plant();
+    let mut guest = Guest::new("io-can").bin(env!("CARGO_BIN_EXE_vcan_check"));
+    let mut script = String::from("vcan_check vcan0; R1=$?\n");
+    let mut want = vec![
+        "roundtrip",
+        "timestamps",
+        "filter",
+        "cansend",
+        "candump",
+        "link_lost",
+    ];
+    if let Some(p) = &plant {
+        let (bin, cmd) = match p {
+            Plant::Real(bin) => (bin, "steerplant run --can vcan0 --duration 30".to_string()),
+            Plant::Fake(bin, fake) => {
+                guest = guest.bin(fake);
+                (bin, "can_fake_plant --can vcan0 --duration 30".to_string())
+            }
+        };
+        guest = guest.bin(bin);
+        script.push_str(&format!(
+            "PLANT=\"{cmd}\"\n{PLANT_SCRIPT}R2=$?\nexit $((R1 | R2))\n"
+        ));
+        want.extend([
+            "plant_frames",
+            "plant_steer",
+            "plant_link_lost",
+            "plant_bad_crc",
+        ]);
+    } else {
+        script.push_str("exit $R1\n");
+    }
+    let run = guest.script(&script).boot();
     eprintln!(
         "guest: ready after {:?}, powered off after {:?}",
         run.ready_after, run.total
@@ -301,20 +474,15 @@ fn socketcan_in_a_qemu_guest() {
         run.lines.iter().any(|l| l.starts_with("VCAN-GUEST ready")),
         "vcan0 was not created:\n{console}"
     );
-    let want = [
-        "roundtrip",
-        "timestamps",
-        "filter",
-        "cansend",
-        "candump",
-        "link_lost",
-    ];
     for name in want {
         match run.checks.iter().find(|(n, _, _)| n == name) {
-            Some((_, true, _)) => {}
+            Some((_, true, d)) => eprintln!("guest check {name}: {d}"),
             Some((_, false, d)) => panic!("guest check {name} failed: {d}\n{console}"),
             None => panic!("guest check {name} did not report:\n{console}"),
         }
     }
     assert_eq!(run.exit, Some(0), "guest script exit status:\n{console}");
+    if matches!(plant, Some(Plant::Fake(..))) {
+        loud("socketcan_in_a_qemu_guest passed with the FAKE plant, not `steerplant run --can`.");
+    }
 }
