@@ -119,7 +119,6 @@ pub struct Guest {
     files: Vec<(PathBuf, String)>,
     script: String,
     timeout: Duration,
-    smp: u32,
 }
 
 /// What came back on the serial console.
@@ -144,14 +143,7 @@ impl Guest {
             files: Vec::new(),
             script: String::new(),
             timeout: Duration::from_secs(300),
-            smp: 1,
         }
-    }
-
-    /// Virtual CPUs (default 1).
-    pub fn smp(mut self, n: u32) -> Guest {
-        self.smp = n.max(1);
-        self
     }
 
     /// A host binary for the guest's /bin (its shared libraries come along).
@@ -209,8 +201,9 @@ impl Guest {
 
         let start = Instant::now();
         let mut child = Command::new("qemu-system-x86_64")
-            .args(["-accel", "tcg", "-cpu", "max", "-m", "512"])
-            .args(["-smp", &self.smp.to_string()])
+            // One vCPU: with two, MTTCG on a loaded 2-core host gave cross-CPU timestamp
+            // inversions and 200+ ms stalls of the CAN link.
+            .args(["-accel", "tcg", "-cpu", "max", "-m", "512", "-smp", "1"])
             .args([
                 "-nodefaults",
                 "-no-user-config",

@@ -460,7 +460,10 @@ pub fn start_with(
     let rt = &config.runtime;
     let period_ns = rt.period_ns();
     let prio = rt.chassis_priority + (rt.epas_priority.saturating_sub(rt.chassis_priority)) / 2;
-    let mut spec = RtSpec::new("can-link", Some(rt.chassis_core), Some(prio.max(1)));
+    // On the chassis core (the chassis loop is light: 100 Hz) when the machine has it.
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let core = (rt.chassis_core < cpus).then_some(rt.chassis_core);
+    let mut spec = RtSpec::new("can-link", core, Some(prio.max(1)));
     spec.lock_memory = rt.lock_memory;
     spec.prefault_stack_bytes = rt.prefault_stack_kib as usize * 1024;
 
