@@ -781,3 +781,28 @@ impl<T: Transport + Send + 'static> DriveEmulator<T> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_source_interpolates_and_holds() {
+        let s = TorqueSource::from_csv(
+            "t.csv",
+            "time_s,torque_nm,speed_kmh\n0,0,36\n1,2,72\n# end\n2,2,72\n",
+        )
+        .unwrap();
+        assert_eq!(s.duration_s(), 2.0);
+        let m = s.sample(0.5);
+        assert!((m.torque_nm - 1.0).abs() < 1e-12);
+        assert!((m.speed_mps.unwrap() - 15.0).abs() < 1e-9);
+        assert_eq!(s.sample(5.0).torque_nm, 2.0);
+        assert_eq!(s.sample(-1.0).torque_nm, 0.0);
+        let no_speed = TorqueSource::from_csv("t.csv", "0,1\n1,1\n").unwrap();
+        assert_eq!(no_speed.sample(0.5).speed_mps, None);
+        assert!(TorqueSource::from_csv("t.csv", "0,1\n0,2\n").is_err());
+        assert!(TorqueSource::from_csv("t.csv", "0,1\nx,2\n").is_err());
+        assert!(TorqueSource::from_csv("t.csv", "").is_err());
+    }
+}
