@@ -4,11 +4,14 @@
 //! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
 //! (`drive`), soak tests and latency reports.
 
-mod can_link;
 mod commands;
 mod csv;
 mod plot;
 mod spectral;
+
+// The CAN link lives in the library (tests and the soak helper drive it in-process);
+// `crate::can_link` names it here.
+use steerplant::can_link;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -50,6 +53,8 @@ enum Command {
     Run(commands::run::RunArgs),
     /// The platform's latency floor: cyclictest at the EPAS loop's interval/priority/core.
     Baseline(commands::baseline::BaselineArgs),
+    /// Simulator emulator: DRIVER_TORQUE from a scenario at 1 kHz, the plant's frames back.
+    Drive(commands::drive::DriveArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -74,6 +79,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
+        Command::Drive(args) => commands::drive::run(args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(
