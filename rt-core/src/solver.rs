@@ -347,6 +347,16 @@ impl<const N: usize> Lu<N> {
     }
 }
 
+/// `gamma = 2 - sqrt 2` of TR-BDF2.
+pub const TRBDF2_GAMMA: f64 = 2.0 - std::f64::consts::SQRT_2;
+
+/// The factor `w` of the TR-BDF2 iteration matrix `I - w J` for a step `h`:
+/// `w = gamma h / 2` (= `(1 - gamma) / (2 - gamma) h` as well).
+#[inline]
+pub fn trbdf2_w(h: f64) -> f64 {
+    0.5 * TRBDF2_GAMMA * h
+}
+
 /// One linearly implicit TR-BDF2 step (Bank et al. 1985; gamma = 2 - sqrt 2) of
 /// `dx/dt = f(x)` over `h`, with the Jacobian `jac` at `x`:
 /// a linearised trapezoidal stage to `t + gamma h`, then one Newton step of BDF2 to `t + h`.
@@ -360,22 +370,40 @@ pub fn trbdf2_step<const N: usize, F>(
     f0: &SVector<f64, N>,
     jac: &nalgebra::SMatrix<f64, N, N>,
     h: f64,
-    mut f: F,
+    f: F,
 ) -> SVector<f64, N>
 where
     F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
 {
-    let gamma = 2.0 - std::f64::consts::SQRT_2;
-    let w = 0.5 * gamma * h; // = (1 - gamma)/(2 - gamma) h as well
-    let a = nalgebra::SMatrix::<f64, N, N>::identity() - jac * w;
+    let a = nalgebra::SMatrix::<f64, N, N>::identity() - jac * trbdf2_w(h);
     let Some(lu) = Lu::new(a) else {
         return x + f0 * h;
     };
-    let xg = x + lu.solve(&(f0 * (gamma * h)));
+    trbdf2_step_factored(x, f0, h, |r| lu.solve(r), f)
+}
+
+/// [`trbdf2_step`] with the linear solver supplied by the caller: `solve(r)` must return
+/// `(I - w J)^-1 r` with `w = `[`trbdf2_w`]`(h)` (for models that exploit the structure of
+/// their Jacobian). Same stages, same arithmetic.
+#[inline]
+pub fn trbdf2_step_factored<const N: usize, S, F>(
+    x: &SVector<f64, N>,
+    f0: &SVector<f64, N>,
+    h: f64,
+    mut solve: S,
+    mut f: F,
+) -> SVector<f64, N>
+where
+    S: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+    F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+{
+    let gamma = TRBDF2_GAMMA;
+    let w = trbdf2_w(h);
+    let xg = x + solve(&(f0 * (gamma * h)));
     let fg = f(&xg);
     let c = 1.0 / (gamma * (2.0 - gamma));
     let b = xg * c - x * ((1.0 - gamma) * (1.0 - gamma) * c);
-    xg + lu.solve(&(b - xg + fg * w))
+    xg + solve(&(b - xg + fg * w))
 }
 
 #[cfg(test)]

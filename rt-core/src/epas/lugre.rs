@@ -42,6 +42,10 @@ pub struct LuGre {
     pub sigma2: f64,
     /// |z| never exceeds Fs/sigma0 in the continuous model; the discrete state is kept there.
     pub z_bound: f64,
+    /// Above this `(v/vs)^2` the Stribeck term `(Fs - Fc) exp(-(v/vs)^2)` is below 1e-20 of
+    /// `Fc` (and its share of dg/dv as small): `g` rounds to `Fc` exactly, so `exp` is skipped.
+    /// Infinite (never skipped) without a positive Coulomb level.
+    r2_cut: f64,
 }
 
 impl LuGre {
@@ -55,6 +59,7 @@ impl LuGre {
             sigma1: p.sigma1,
             sigma2: p.sigma2,
             z_bound: p.static_level.max(p.coulomb) / p.sigma0,
+            r2_cut: stribeck_cutoff(p.coulomb, p.static_level),
         }
     }
 
@@ -62,7 +67,11 @@ impl LuGre {
     #[inline]
     pub fn g(&self, v: f64) -> (f64, f64) {
         let r = v / self.vs;
-        let e = (-(r * r)).exp();
+        let r2 = r * r;
+        if r2 > self.r2_cut {
+            return (self.fc, 0.0);
+        }
+        let e = (-r2).exp();
         let g = self.fc + (self.fs - self.fc) * e;
         let dg = (self.fs - self.fc) * e * (-2.0 * r / self.vs);
         (g, dg)
@@ -105,6 +114,22 @@ impl LuGre {
         }
     }
 
+    /// Force and bristle rate at (v, z) without the partials: the same values as
+    /// [`Self::eval`]'s `force` and `z_rate`.
+    #[inline]
+    pub fn force_and_rate(&self, v: f64, z: f64) -> (f64, f64) {
+        if !self.enabled {
+            return (0.0, 0.0);
+        }
+        let g = self.g(v).0;
+        let lambda = self.sigma0 * v.abs() / g;
+        let z_rate = v - lambda * z;
+        (
+            self.sigma0 * z + self.sigma1 * z_rate + self.sigma2 * v,
+            z_rate,
+        )
+    }
+
     /// Implicit bristle update over `h` with `v` frozen: `z+ = (z + h v) / (1 + h lambda)`.
     /// Stable and monotone for every `h >= 0` and every `v`.
     #[inline]
@@ -123,6 +148,17 @@ impl LuGre {
             return 0.0;
         }
         z.clamp(-self.z_bound, self.z_bound)
+    }
+}
+
+/// `(v/vs)^2` beyond which `(fs - fc) exp(-(v/vs)^2) < 1e-22 fc` (see `LuGre::r2_cut`):
+/// `e^-50 = 2e-22`, and `r^2 e^-r^2` (the relative size of the dg/dv term in dlambda/dv)
+/// falls below 1e-20 there too, far under the 1.1e-16 rounding of `fc + ...`.
+fn stribeck_cutoff(fc: f64, fs: f64) -> f64 {
+    if fc > 0.0 && fc.is_finite() && fs.is_finite() {
+        50.0 + ((fs - fc).abs() / fc).max(1.0).ln()
+    } else {
+        f64::INFINITY
     }
 }
 
