@@ -54,6 +54,31 @@ pub struct EpasController {
     accel_filtered: f64,
     primed: bool,
     terms: ControllerTerms,
+    /// Filter coefficients for the `dt` of the last step (they only depend on `dt` and the
+    /// parameters; recomputed when `dt` changes).
+    coef: Coefficients,
+}
+
+/// `1 - exp(-dt / T)` of the inertia-compensation filter and of the electrics lag at `dt`.
+#[derive(Clone, Copy, Debug)]
+struct Coefficients {
+    dt: f64,
+    inertia: f64,
+    electrics: f64,
+}
+
+impl Coefficients {
+    fn at(p: &ControllerParams, dt: f64) -> Self {
+        Self {
+            dt,
+            inertia: 1.0 - (-std::f64::consts::TAU * p.inertia.filter_hz * dt).exp(),
+            electrics: if p.electrics_time_constant > 0.0 {
+                1.0 - (-dt / p.electrics_time_constant).exp()
+            } else {
+                1.0
+            },
+        }
+    }
 }
 
 impl EpasController {
@@ -66,6 +91,7 @@ impl EpasController {
             accel_filtered: 0.0,
             primed: false,
             terms: ControllerTerms::default(),
+            coef: Coefficients::at(p, 1e-3),
         }
     }
 
@@ -100,8 +126,12 @@ impl EpasController {
 
     /// One controller tick: returns the motor torque [Nm at the motor shaft].
     pub fn step(&mut self, u: &ControllerInput, dt: f64) -> f64 {
-        let p = &self.p;
         let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        if dt != self.coef.dt {
+            self.coef = Coefficients::at(&self.p, dt);
+        }
+        let coef = self.coef;
+        let p = &self.p;
         let speed = if u.vehicle_speed.is_finite() {
             u.vehicle_speed.abs()
         } else {
@@ -127,8 +157,7 @@ impl EpasController {
         if dt > 0.0 {
             if self.primed {
                 let raw = (w_p - self.prev_pinion_speed) / dt;
-                let a = 1.0 - (-std::f64::consts::TAU * p.inertia.filter_hz * dt).exp();
-                self.accel_filtered += a * (raw - self.accel_filtered);
+                self.accel_filtered += coef.inertia * (raw - self.accel_filtered);
             }
             self.prev_pinion_speed = w_p;
             self.primed = true;
@@ -158,8 +187,7 @@ impl EpasController {
         let cmd = (hw / p.motor_per_pinion).clamp(-p.motor_torque_limit, p.motor_torque_limit);
         let cmd = if cmd.is_finite() { cmd } else { 0.0 };
         if p.electrics_time_constant > 0.0 {
-            let a = 1.0 - (-dt / p.electrics_time_constant).exp();
-            self.motor_torque += a * (cmd - self.motor_torque);
+            self.motor_torque += coef.electrics * (cmd - self.motor_torque);
         } else {
             self.motor_torque = cmd;
         }
