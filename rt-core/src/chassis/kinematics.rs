@@ -14,22 +14,48 @@
 
 use super::params::SteeringParams;
 
-/// Linear interpolation in a strictly increasing table, linear extrapolation with the end
-/// segments. Returns `(value, slope)`. No allocation; `O(log n)` by bisection.
+/// Index of the segment `[i, i + 1]` of a strictly increasing table holding `x` (clamped to
+/// the end segments). `O(log n)` by bisection.
 #[inline]
-pub fn interp(xs: &[f64], ys: &[f64], x: f64) -> (f64, f64) {
+pub fn segment(xs: &[f64], x: f64) -> usize {
     let n = xs.len();
-    debug_assert!(n >= 2 && ys.len() == n);
-    // Index of the segment [i, i + 1] holding x (clamped to the end segments).
-    let i = if x <= xs[0] {
+    debug_assert!(n >= 2);
+    if x <= xs[0] {
         0
     } else if x >= xs[n - 1] {
         n - 2
     } else {
         xs.partition_point(|&v| v <= x).saturating_sub(1).min(n - 2)
-    };
+    }
+}
+
+/// [`interp`] in segment `i` (from [`segment`]), so several tables over the same
+/// breakpoints share one search.
+#[inline]
+fn interp_in(xs: &[f64], ys: &[f64], i: usize, x: f64) -> (f64, f64) {
     let slope = (ys[i + 1] - ys[i]) / (xs[i + 1] - xs[i]);
     (ys[i] + slope * (x - xs[i]), slope)
+}
+
+/// [`interp_clamped`] in segment `i` (from [`segment`]).
+#[inline]
+fn interp_clamped_in(xs: &[f64], ys: &[f64], i: usize, x: f64) -> f64 {
+    let n = xs.len();
+    if x <= xs[0] {
+        ys[0]
+    } else if x >= xs[n - 1] {
+        ys[n - 1]
+    } else {
+        interp_in(xs, ys, i, x).0
+    }
+}
+
+/// Linear interpolation in a strictly increasing table, linear extrapolation with the end
+/// segments. Returns `(value, slope)`. No allocation; `O(log n)` by bisection.
+#[inline]
+pub fn interp(xs: &[f64], ys: &[f64], x: f64) -> (f64, f64) {
+    debug_assert!(ys.len() == xs.len());
+    interp_in(xs, ys, segment(xs, x), x)
 }
 
 /// Linear interpolation in a strictly increasing table, held constant beyond its ends.
@@ -94,11 +120,14 @@ impl SteeringKinematics {
     /// Road-wheel angles and lever ratios at rack position `x` (m).
     #[inline]
     pub fn at(&self, x: f64) -> WheelAngles {
+        // the four tables share the breakpoints: one search
+        let xs = &self.rack;
+        let i = segment(xs, x);
         WheelAngles {
-            left: interp(&self.rack, &self.left, x).0,
-            right: interp(&self.rack, &self.right, x).0,
-            left_ratio: interp_clamped(&self.rack, &self.left_slope, x),
-            right_ratio: interp_clamped(&self.rack, &self.right_slope, x),
+            left: interp_in(xs, &self.left, i, x).0,
+            right: interp_in(xs, &self.right, i, x).0,
+            left_ratio: interp_clamped_in(xs, &self.left_slope, i, x),
+            right_ratio: interp_clamped_in(xs, &self.right_slope, i, x),
         }
     }
 
