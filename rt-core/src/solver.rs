@@ -13,6 +13,22 @@ where
     F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
 {
     let k1 = f(x);
+    rk4_step_from(x, &k1, h, f)
+}
+
+/// [`rk4_step`] with `k1 = f(x)` supplied by the caller (a model that already evaluated its
+/// derivatives at `x`). Same arithmetic.
+#[inline]
+pub fn rk4_step_from<const N: usize, F>(
+    x: &SVector<f64, N>,
+    k1: &SVector<f64, N>,
+    h: f64,
+    mut f: F,
+) -> SVector<f64, N>
+where
+    F: FnMut(&SVector<f64, N>) -> SVector<f64, N>,
+{
+    let k1 = *k1;
     let k2 = f(&(x + k1 * (0.5 * h)));
     let k3 = f(&(x + k2 * (0.5 * h)));
     let k4 = f(&(x + k3 * h));

@@ -4,7 +4,7 @@ use super::kinematics::SteeringKinematics;
 use super::params::ChassisParams;
 use super::tyre::Tyre;
 use super::{idx, ChassisInput, ChassisOutput, ChassisVector};
-use crate::solver::rk4_substeps;
+use crate::solver::{rk4_step, rk4_step_from};
 
 /// How the algebraic loop of the steady-state load transfer (lateral acceleration -> wheel
 /// loads -> tyre forces -> lateral acceleration) is closed.
@@ -46,6 +46,10 @@ pub struct Chassis {
     jack_caster: f64,
     x: ChassisVector,
     last_input: ChassisInput,
+    /// `eval(x, last_input)`, kept in step with both: `output` returns it, and the next step's
+    /// first RK4 stage reuses its derivatives when the vehicle speed is unchanged (the rack
+    /// velocity enters only `d rack / dt`).
+    at_x: Eval,
 }
 
 /// Everything one evaluation of the model computes (derivatives and outputs share it).
@@ -66,7 +70,7 @@ impl Chassis {
         let kr = 0.5 * p.tyre.rear_axle_cornering_stiffness;
         let front = Tyre::new(&p.tyre, fz_f, kf);
         let rear = Tyre::new(&p.tyre, fz_r, kr);
-        Self {
+        let mut c = Self {
             p: p.clone(),
             kin: SteeringKinematics::new(&p.steering),
             tyres: [front, front, rear, rear],
@@ -80,7 +84,10 @@ impl Chassis {
             jack_caster: p.steering.scrub_radius * p.steering.caster_angle.sin(),
             x: ChassisVector::zeros(),
             last_input: ChassisInput::default(),
-        }
+            at_x: Eval::default(),
+        };
+        c.at_x = c.eval(&c.x, &c.last_input);
+        c
     }
 
     /// The parameters the chassis was built from.
@@ -99,24 +106,40 @@ impl Chassis {
     }
 
     /// Advances the state over `dt` (s) with the input held constant (zero-order hold):
-    /// `ceil(dt / max_substep)` classical RK4 sub-steps (at most [`MAX_SUBSTEPS`]). Fixed cost
-    /// for a given `dt`, no allocation. A non-finite or non-positive `dt`, or a step that would
+    /// `ceil(dt / max_substep)` classical RK4 sub-steps (at most [`MAX_SUBSTEPS`]). Bounded
+    /// cost for a given `dt` (`4 n + 1` model evaluations, one fewer when the vehicle speed is
+    /// the previous step's), no allocation. A non-finite or non-positive `dt`, or a step that would
     /// leave the state non-finite, leaves the state unchanged.
     pub fn step(&mut self, input: &ChassisInput, dt: f64) -> ChassisOutput {
+        let same_speed = input.vehicle_speed == self.last_input.vehicle_speed;
         self.last_input = *input;
         if dt.is_finite() && dt > 0.0 {
             let n = ((dt / self.p.max_substep).ceil() as usize).clamp(1, MAX_SUBSTEPS);
-            let next = rk4_substeps(&self.x, dt, n, |x| self.derivatives(x, input));
+            let h = dt / n as f64;
+            let f = |x: &ChassisVector| self.derivatives(x, input);
+            // k1 of the first sub-step: the cached evaluation at x if only the rack velocity
+            // changed (bit-identical to evaluating again)
+            let mut next = if same_speed {
+                let mut k1 = self.at_x.dx;
+                k1[idx::RACK_POSITION] = input.rack_velocity;
+                rk4_step_from(&self.x, &k1, h, f)
+            } else {
+                rk4_step(&self.x, h, f)
+            };
+            for _ in 1..n {
+                next = rk4_step(&next, h, f);
+            }
             if next.iter().all(|v| v.is_finite()) {
                 self.x = next;
             }
         }
-        self.output()
+        self.at_x = self.eval(&self.x, input);
+        self.at_x.out
     }
 
     /// The outputs at the current state and the last input.
     pub fn output(&self) -> ChassisOutput {
-        self.output_of(&self.x, &self.last_input)
+        self.at_x.out
     }
 
     /// The state vector (layout: [`idx`]).
@@ -127,6 +150,7 @@ impl Chassis {
     /// Replaces the state vector (layout: [`idx`]).
     pub fn set_state(&mut self, x: &ChassisVector) {
         self.x = *x;
+        self.at_x = self.eval(x, &self.last_input);
     }
 
     /// Continuous-time derivatives `dx/dt` at state `x` and input `input`.
