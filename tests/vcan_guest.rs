@@ -395,8 +395,9 @@ const PLANT_SCRIPT: &str = r#"
 # iceoryx2 (the plant bus) needs shared memory.
 mkdir -p /dev/shm && mount -t tmpfs shm /dev/shm
 # The plant's loops are SCHED_FIFO; under TCG a tick can take longer than its period. Cap
-# real-time tasks at 50 % of the CPU so drive, candump and cansend keep running.
-echo 500000 > /proc/sys/kernel/sched_rt_runtime_us
+# real-time tasks at 90 % of the CPU so drive, candump and cansend keep running. At 50 % the
+# throttled RT threads (the CAN link among them) stalled for up to 200 ms and link-lost came late.
+echo 900000 > /proc/sys/kernel/sched_rt_runtime_us
 candump -L vcan0 > /tmp/can.log &
 CD=$!
 $PLANT > /tmp/run.log 2>&1 &
