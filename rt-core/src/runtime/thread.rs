@@ -86,6 +86,26 @@ pub fn lock_memory_once() -> Result<(), String> {
         .clone()
 }
 
+static DMA_LATENCY: OnceLock<Option<std::fs::File>> = OnceLock::new();
+
+/// Asks the kernel's PM QoS for zero CPU wake-up latency (writes 0 to `/dev/cpu_dma_latency` and
+/// keeps the file open for the process's lifetime), so idle CPUs stay out of deep C-states
+/// between ticks. cyclictest does the same by default; without it the loop's wake-up latency is
+/// compared with a floor measured under different conditions. Returns whether it took effect.
+pub fn hold_zero_cpu_dma_latency() -> bool {
+    DMA_LATENCY
+        .get_or_init(|| {
+            use std::io::Write;
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/cpu_dma_latency")
+                .ok()?;
+            f.write_all(&0i32.to_ne_bytes()).ok()?;
+            Some(f)
+        })
+        .is_some()
+}
+
 /// Touches `bytes` of stack below the current frame so those pages are mapped (and locked).
 #[inline(never)]
 pub fn prefault_stack(bytes: usize) {
@@ -137,6 +157,10 @@ pub fn apply_to_current(spec: &RtSpec) -> RtStatus {
         pinned: true,
         ..RtStatus::default()
     };
+    if spec.priority.is_some() {
+        // Best effort, like cyclictest: absent on some VMs and containers.
+        hold_zero_cpu_dma_latency();
+    }
     if spec.lock_memory {
         match lock_memory_once() {
             Ok(()) => st.memory_locked = true,
