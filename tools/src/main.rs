@@ -7,6 +7,7 @@
 mod commands;
 mod csv;
 mod plot;
+mod report;
 mod spectral;
 
 use anyhow::{Context, Result};
@@ -40,6 +41,8 @@ enum Command {
     /// The virtual steering rig (paper Figs 3, 4), controller off.
     #[command(subcommand)]
     Rig(commands::rig::RigTest),
+    /// Latency report of a run directory (.hlog files): Markdown + HTML with SVG plots.
+    Report(commands::report::ReportArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -62,6 +65,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Sim(args) => commands::sim::run(&load_config(cli)?, args),
         Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
+        Command::Report(args) => commands::report::run(&load_config(cli)?, args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(
