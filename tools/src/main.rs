@@ -8,6 +8,8 @@ mod commands;
 mod csv;
 mod plot;
 mod report;
+#[allow(dead_code)] // until the orchestration uses every part
+mod soak;
 mod spectral;
 
 use anyhow::{Context, Result};

@@ -210,7 +210,7 @@ pub fn read_run_info(dir: &Path) -> Result<RunInfo> {
         if let Some(obj) = v.as_object() {
             for (k, lv) in obj {
                 let Some(lo) = lv.as_object() else { continue };
-                if !lo.contains_key("ticks") {
+                if !lo.contains_key("ticks") || lo.get("present") == Some(&Value::Bool(false)) {
                     continue;
                 }
                 let c = info.counters.entry(k.clone()).or_default();

@@ -1,0 +1,1107 @@
+//! The soak's verdict, as pure functions of what was measured: per-fault detection and
+//! recovery ([`judge_event`]) and the whole-run invariants ([`evaluate`]), each PASS or FAIL
+//! with its figure.
+
+use super::monitor::{DiagSample, OutputCheck, StatusSample, WireCounts, DIAG_BITS, DIAG_NAMES};
+use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
+use io_can::fault as can_fault;
+use serde::Serialize;
+use std::time::Duration;
+
+/// PLANT_STATUS PS_PlantFaults bit of a stale chassis (rt-core's `plant::fault::CHASSIS_STALE`).
+pub const PLANT_CHASSIS_STALE: u16 = 1 << 0;
+
+/// One line of the verdict; `pass: None` = not judged (the figure says why).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Invariant {
+    pub name: String,
+    pub pass: Option<bool>,
+    pub figure: String,
+}
+
+fn inv(name: &str, pass: bool, figure: String) -> Invariant {
+    Invariant {
+        name: name.into(),
+        pass: Some(pass),
+        figure,
+    }
+}
+
+/// The bridge counters the soak judges (from `io_can::BridgeStats`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct BridgeCounts {
+    pub rx_frames: u64,
+    pub crc_errors: u64,
+    pub counter_errors: u64,
+    pub repeated_frames: u64,
+    pub lost_frames: u64,
+    pub dlc_errors: u64,
+    pub unknown_ids: u64,
+    pub range_errors: u64,
+    pub link_lost_events: u64,
+    pub dropped: u64,
+    pub tx_frames: u64,
+    pub tx_errors: u64,
+    pub out_clamped: u64,
+    pub out_nan: u64,
+}
+
+impl From<&io_can::BridgeStats> for BridgeCounts {
+    fn from(s: &io_can::BridgeStats) -> Self {
+        Self {
+            rx_frames: s.rx_frames,
+            crc_errors: s.crc_errors,
+            counter_errors: s.counter_errors,
+            repeated_frames: s.repeated_frames,
+            lost_frames: s.lost_frames,
+            dlc_errors: s.dlc_errors,
+            unknown_ids: s.unknown_ids,
+            range_errors: s.range_errors,
+            link_lost_events: s.link_lost_events,
+            dropped: s.dropped,
+            tx_frames: s.tx_frames,
+            tx_errors: s.tx_errors,
+            out_clamped: s.out_clamped,
+            out_nan: s.out_nan,
+        }
+    }
+}
+
+impl BridgeCounts {
+    /// The counters of the PLANT_DIAG order (link-lost, crc, counter, dlc, unknown, range,
+    /// dropped).
+    pub fn diag_order(&self) -> [u64; 7] {
+        [
+            self.link_lost_events,
+            self.crc_errors,
+            self.counter_errors,
+            self.dlc_errors,
+            self.unknown_ids,
+            self.range_errors,
+            self.dropped,
+        ]
+    }
+    /// Minus what was counted before the first fault (start-up), taken from a PLANT_DIAG.
+    pub fn since(&self, base: &DiagSample) -> Self {
+        let b = base.counters.map(u64::from);
+        let mut s = *self;
+        s.link_lost_events = s.link_lost_events.saturating_sub(b[0]);
+        s.crc_errors = s.crc_errors.saturating_sub(b[1]);
+        s.counter_errors = s.counter_errors.saturating_sub(b[2]);
+        s.dlc_errors = s.dlc_errors.saturating_sub(b[3]);
+        s.unknown_ids = s.unknown_ids.saturating_sub(b[4]);
+        s.range_errors = s.range_errors.saturating_sub(b[5]);
+        s.dropped = s.dropped.saturating_sub(b[6]);
+        s
+    }
+}
+
+/// What the simulator emulator reports it injected.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct InjectedCounts {
+    pub crc: u64,
+    pub counter_jumps: u64,
+    pub dlc: u64,
+    pub unknown: u64,
+    pub range: u64,
+    pub cuts: u64,
+}
+
+/// What a schedule must make the bridge count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Expected {
+    /// Injected (what the emulator must report).
+    pub injected: InjectedCounts,
+    /// Per PLANT_DIAG counter (link-lost, crc, counter, dlc, unknown, range, dropped).
+    pub diag: [u64; 7],
+    /// Frames the bridge must see lost through counter jumps.
+    pub lost_frames: u64,
+}
+
+/// The PLANT_DIAG deltas one fault must cause.
+pub fn expected_delta(kind: &FaultKind, link_timeout: Duration) -> [u64; 7] {
+    match *kind {
+        FaultKind::Cut(d) => [u64::from(d > link_timeout), 0, 0, 0, 0, 0, 0],
+        // The corrupted frames consumed counter values: one jump after the burst.
+        FaultKind::Crc(n) => [0, n.into(), 1, 0, 0, 0, n.into()],
+        FaultKind::Counter(_) => [0, 0, 1, 0, 0, 0, 0],
+        FaultKind::Dlc(n) => [0, 0, 1, n.into(), 0, 0, n.into()],
+        FaultKind::Unknown(n) => [0, 0, 0, 0, n.into(), 0, n.into()],
+        FaultKind::Range(n) => [0, 0, 0, 0, 0, n.into(), 0],
+        FaultKind::Chassis(_) | FaultKind::Load(_) => [0; 7],
+    }
+}
+
+/// The frames a fault makes the bridge see lost (counter values skipped).
+pub fn expected_lost(kind: &FaultKind) -> u64 {
+    match *kind {
+        FaultKind::Crc(n) | FaultKind::Dlc(n) => n.into(),
+        FaultKind::Counter(k) => k.into(),
+        _ => 0,
+    }
+}
+
+/// Sums [`expected_delta`] and the injections over a schedule.
+pub fn expected(s: &FaultSchedule, link_timeout: Duration) -> Expected {
+    let mut e = Expected::default();
+    for ev in &s.events {
+        let d = expected_delta(&ev.kind, link_timeout);
+        for (a, b) in e.diag.iter_mut().zip(d) {
+            *a += b;
+        }
+        e.lost_frames += expected_lost(&ev.kind);
+        let i = &mut e.injected;
+        match ev.kind {
+            FaultKind::Cut(_) => i.cuts += 1,
+            FaultKind::Crc(n) => i.crc += u64::from(n),
+            FaultKind::Counter(_) => i.counter_jumps += 1,
+            FaultKind::Dlc(n) => i.dlc += u64::from(n),
+            FaultKind::Unknown(n) => i.unknown += u64::from(n),
+            FaultKind::Range(n) => i.range += u64::from(n),
+            FaultKind::Chassis(_) | FaultKind::Load(_) => {}
+        }
+    }
+    e
+}
+
+/// Counter increase between two PLANT_DIAG samples, modulo each field's size.
+pub fn diag_delta(before: &[u8; 7], after: &[u8; 7]) -> [u64; 7] {
+    let mut d = [0u64; 7];
+    for i in 0..7 {
+        let m = 1u64 << DIAG_BITS[i];
+        d[i] = (u64::from(after[i]) + m - u64::from(before[i]) % m) % m;
+    }
+    d
+}
+
+/// The PLANT_STATUS bits (PS_CanFaults, PS_PlantFaults) a fault must raise; `None`: a stress
+/// the plant must ride through without a fault (CPU load).
+pub fn detection_bits(kind: &FaultKind) -> Option<(u16, u16)> {
+    match kind {
+        FaultKind::Cut(_) => Some((can_fault::LINK_LOST, 0)),
+        FaultKind::Crc(_) => Some((can_fault::CRC_ERROR, 0)),
+        FaultKind::Counter(_) => Some((can_fault::COUNTER_ERROR, 0)),
+        FaultKind::Dlc(_) => Some((can_fault::DLC_ERROR, 0)),
+        FaultKind::Unknown(_) => Some((can_fault::UNKNOWN_ID, 0)),
+        FaultKind::Range(_) => Some((can_fault::RANGE_ERROR, 0)),
+        FaultKind::Chassis(_) => Some((0, PLANT_CHASSIS_STALE)),
+        FaultKind::Load(_) => None,
+    }
+}
+
+/// SWA in a window against the same phase of a reference period.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Comparison {
+    /// Samples compared.
+    pub samples: usize,
+    /// RMS difference, rad.
+    pub rms: f64,
+    /// Largest difference, rad.
+    pub max: f64,
+    /// Peak-to-peak of the reference, rad.
+    pub ref_pp: f64,
+}
+
+/// Compares each sample at `t` in `window` with the sample nearest `t - k period` inside
+/// `reference` (within half a millisecond). `swa` is sorted by time.
+pub fn compare_periodic(
+    swa: &[(u64, f64)],
+    window: (u64, u64),
+    reference: (u64, u64),
+    period_ns: u64,
+) -> Comparison {
+    let (r0, r1) = reference;
+    let refs: &[(u64, f64)] = {
+        let a = swa.partition_point(|s| s.0 < r0);
+        let b = swa.partition_point(|s| s.0 <= r1);
+        &swa[a..b]
+    };
+    let mut c = Comparison::default();
+    if refs.is_empty() || period_ns == 0 {
+        return c;
+    }
+    let (lo, hi) = refs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+            (lo.min(s.1), hi.max(s.1))
+        });
+    c.ref_pp = hi - lo;
+    let mut sum2 = 0.0;
+    for &(t, v) in swa.iter().filter(|s| s.0 >= window.0 && s.0 <= window.1) {
+        if t < r1 {
+            continue;
+        }
+        let k = (t - r1).div_ceil(period_ns);
+        let Some(tr) = t.checked_sub(k * period_ns) else {
+            continue;
+        };
+        if tr < r0 {
+            continue;
+        }
+        let i = refs.partition_point(|s| s.0 < tr);
+        let best = [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|j| refs.get(j))
+            .min_by_key(|s| s.0.abs_diff(tr));
+        let Some(&(ts, vr)) = best else { continue };
+        if ts.abs_diff(tr) > 500_000 {
+            continue;
+        }
+        let d = (v - vr).abs();
+        sum2 += d * d;
+        c.max = c.max.max(d);
+        c.samples += 1;
+    }
+    if c.samples > 0 {
+        c.rms = (sum2 / c.samples as f64).sqrt();
+    }
+    c
+}
+
+/// How close the outputs must come back: RMS SWA difference <= rel x reference peak-to-peak +
+/// abs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Tolerance {
+    pub rel: f64,
+    pub abs_rad: f64,
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        Self {
+            rel: 0.03,
+            abs_rad: 0.5f64.to_radians(),
+        }
+    }
+}
+
+/// What one fault did, judged.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EventResult {
+    /// `kind@time` as injected (actual time from the soak's start).
+    pub spec: String,
+    pub kind: String,
+    pub at_s: f64,
+    /// The fault showed in PLANT_STATUS (None: not expected to).
+    pub detected: Option<bool>,
+    /// From injection to the first PLANT_STATUS showing it, ms.
+    pub detect_ms: Option<f64>,
+    /// No fault bit and mode RUN in every PLANT_STATUS after the settle time.
+    pub cleared: bool,
+    /// PLANT_STATUS frames in the cleared window.
+    pub status_samples: usize,
+    /// SWA against the reference period.
+    pub rms_deg: f64,
+    pub max_deg: f64,
+    pub tol_deg: f64,
+    pub ref_pp_deg: f64,
+    pub samples: usize,
+    /// SWA within tolerance (with enough samples).
+    pub within_tolerance: bool,
+    /// Cleared and within tolerance.
+    pub recovered: bool,
+    /// PLANT_DIAG deltas over the event equal the expected ones (None: no PLANT_DIAG).
+    pub counts_ok: Option<bool>,
+    pub diag_delta: [u64; 7],
+    pub diag_expected: [u64; 7],
+}
+
+/// What [`judge_event`] looks at.
+#[derive(Debug, Clone)]
+pub struct EventData<'a> {
+    /// The fault with its actual injection time (from the soak's start).
+    pub event: FaultEvent,
+    /// Monotonic time of the soak's start, ns.
+    pub t0_ns: u64,
+    /// SWA samples (t ns, rad) covering reference and check windows, sorted.
+    pub swa: &'a [(u64, f64)],
+    /// PLANT_STATUS samples covering the detection and check windows.
+    pub status: &'a [StatusSample],
+    /// PLANT_DIAG before the fault and at the end of the check window.
+    pub diag_before: Option<DiagSample>,
+    pub diag_after: Option<DiagSample>,
+}
+
+/// Judges one fault: detection in PLANT_STATUS, faults cleared, SWA back within tolerance of
+/// the reference period, PLANT_DIAG counting exactly.
+pub fn judge_event(
+    d: &EventData<'_>,
+    t: &Timing,
+    tol: &Tolerance,
+    link_timeout: Duration,
+    run_mode: u8,
+) -> EventResult {
+    let w = d.event.windows(t);
+    let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
+    let (detected, detect_ms) = match detection_bits(&d.event.kind) {
+        None => (None, None),
+        Some((cb, pb)) => {
+            let hit = d.status.iter().find(|s| {
+                s.t_ns >= abs(w.start)
+                    && s.t_ns <= abs(w.detect_end)
+                    && (s.can_faults & cb != 0 || s.plant_faults & pb != 0)
+            });
+            (
+                Some(hit.is_some()),
+                hit.map(|s| (s.t_ns.saturating_sub(abs(w.start))) as f64 / 1e6),
+            )
+        }
+    };
+    let clear_from = abs(w.end + t.settle);
+    let clear: Vec<&StatusSample> = d
+        .status
+        .iter()
+        .filter(|s| s.t_ns >= clear_from && s.t_ns <= abs(w.check_end))
+        .collect();
+    let cleared = !clear.is_empty()
+        && clear
+            .iter()
+            .all(|s| s.can_faults == 0 && s.plant_faults == 0 && s.mode == run_mode);
+    let c = compare_periodic(
+        d.swa,
+        (abs(w.check_start), abs(w.check_end)),
+        (abs(w.ref_start), abs(w.ref_end)),
+        t.period.as_nanos() as u64,
+    );
+    let tol_rad = tol.rel * c.ref_pp + tol.abs_rad;
+    let want = (w.check_end - w.check_start).as_secs_f64() * 1000.0 * 0.8;
+    let within = c.samples as f64 >= want && c.rms <= tol_rad;
+    let expected = expected_delta(&d.event.kind, link_timeout);
+    let (counts_ok, delta) = match (d.diag_before, d.diag_after) {
+        (Some(b), Some(a)) => {
+            let delta = diag_delta(&b.counters, &a.counters);
+            (Some(delta == expected), delta)
+        }
+        _ => (None, [0; 7]),
+    };
+    EventResult {
+        spec: format!("{}@{:.3}s", d.event.kind, d.event.at.as_secs_f64()),
+        kind: d.event.kind.name().into(),
+        at_s: d.event.at.as_secs_f64(),
+        detected,
+        detect_ms,
+        cleared,
+        status_samples: clear.len(),
+        rms_deg: c.rms.to_degrees(),
+        max_deg: c.max.to_degrees(),
+        tol_deg: tol_rad.to_degrees(),
+        ref_pp_deg: c.ref_pp.to_degrees(),
+        samples: c.samples,
+        within_tolerance: within,
+        recovered: cleared && within,
+        counts_ok,
+        diag_delta: delta,
+        diag_expected: expected,
+    }
+}
+
+/// One RT loop's figures.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LoopFacts {
+    pub name: String,
+    pub ticks: u64,
+    pub overruns: u64,
+    pub skipped: u64,
+    pub compute_overruns: u64,
+    pub compute_p999_ns: u64,
+    pub compute_budget_ns: u64,
+    pub wakeup_p50_ns: u64,
+    pub wakeup_p99_ns: u64,
+    pub wakeup_max_ns: u64,
+}
+
+/// cyclictest's figures beside the EPAS loop's, or why there are none.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum BaselineFacts {
+    Measured {
+        p50_ns: u64,
+        p99_ns: u64,
+        max_ns: u64,
+    },
+    Missing(String),
+}
+
+/// Everything the whole-run invariants are judged on.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunFacts {
+    pub duration_s: f64,
+    pub warmup_s: f64,
+    pub out: OutputCheck,
+    pub wire: WireCounts,
+    /// Bridge counters since the warm-up (start-up counts removed).
+    pub bridge: BridgeCounts,
+    pub injected: InjectedCounts,
+    /// Simulator send failures (loopback full or closed).
+    pub sim_tx_errors: u64,
+    /// Receive errors of the link's transport.
+    pub link_rx_errors: u64,
+    pub events: Vec<EventResult>,
+    /// (t s, VmRSS KiB).
+    pub rss: Vec<(f64, u64)>,
+    pub rss_tolerance_kib: u64,
+    pub allocator_installed: bool,
+    /// Allocations on the marked RT threads after warm-up (EPAS, chassis).
+    pub rt_allocations: u64,
+    /// Allocations on the CAN link thread after its warm-up.
+    pub link_allocations: u64,
+    pub loops: Vec<LoopFacts>,
+    pub baseline: BaselineFacts,
+    pub wakeup_factor: f64,
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1} us", ns as f64 / 1000.0)
+}
+
+/// The whole-run invariants.
+pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
+    let mut v = Vec::new();
+    let o = &f.out;
+    let b = &f.bridge;
+
+    v.push(inv(
+        "no NaN or out-of-range value sent",
+        o.total() > 0 && o.bad() == 0 && b.out_clamped == 0 && b.out_nan == 0,
+        format!(
+            "{} output frames decoded (steering {}, rack {}, status {}, diag {}): {} bad CRC, \
+             {} wrong DLC, {} unknown id, {} out of range, {} non-finite; bridge clamped {}, \
+             NaN {}; SWA {:+.1}..{:+.1} deg, rack force {:+.0}..{:+.0} N",
+            o.total(),
+            o.frames[0],
+            o.frames[1],
+            o.frames[2],
+            o.frames[3],
+            o.bad_crc,
+            o.bad_dlc,
+            o.unknown_ids,
+            o.out_of_range,
+            o.non_finite,
+            b.out_clamped,
+            b.out_nan,
+            o.swa_min.to_degrees(),
+            o.swa_max.to_degrees(),
+            o.force_min,
+            o.force_max
+        ),
+    ));
+
+    let w = &f.wire;
+    // On the wire every crc/dlc burst also shows as one counter jump.
+    let wire_jumps_expected = e.diag[2];
+    let inj_ok = f.injected == e.injected
+        && w.bad_crc == e.injected.crc
+        && w.bad_dlc == e.injected.dlc
+        && w.unknown_ids == e.injected.unknown
+        && w.out_of_range == e.injected.range
+        && w.counter_jumps == wire_jumps_expected
+        && w.counter_skipped == e.lost_frames
+        && w.gaps_over_timeout == e.diag[0];
+    v.push(inv(
+        "faults injected as scheduled",
+        inj_ok,
+        format!(
+            "emulator {:?}; wire: bad crc {}, bad dlc {}, unknown {}, out of range {}, counter \
+             jumps {} ({} values), gaps > timeout {}; schedule {:?}",
+            f.injected,
+            w.bad_crc,
+            w.bad_dlc,
+            w.unknown_ids,
+            w.out_of_range,
+            w.counter_jumps,
+            w.counter_skipped,
+            w.gaps_over_timeout,
+            e.injected
+        ),
+    ));
+
+    let got = b.diag_order();
+    let per_event_ok = f.events.iter().all(|r| r.counts_ok == Some(true));
+    let counted_ok = got == e.diag && b.lost_frames == e.lost_frames && b.repeated_frames == 0;
+    let pairs: Vec<String> = DIAG_NAMES
+        .iter()
+        .zip(got.iter().zip(e.diag.iter()))
+        .map(|(n, (g, x))| format!("{n} {g}/{x}"))
+        .collect();
+    let bad_events: Vec<&str> = f
+        .events
+        .iter()
+        .filter(|r| r.counts_ok != Some(true))
+        .map(|r| r.spec.as_str())
+        .collect();
+    v.push(inv(
+        "every injected fault counted exactly",
+        counted_ok && per_event_ok,
+        format!(
+            "bridge/expected: {}, lost frames {}/{}, repeated {}; per-event PLANT_DIAG deltas \
+             {}",
+            pairs.join(", "),
+            b.lost_frames,
+            e.lost_frames,
+            b.repeated_frames,
+            if bad_events.is_empty() {
+                "all exact".to_string()
+            } else {
+                format!("wrong for {}", bad_events.join(", "))
+            }
+        ),
+    ));
+
+    let det: Vec<&EventResult> = f.events.iter().filter(|r| r.detected.is_some()).collect();
+    let missed: Vec<&str> = det
+        .iter()
+        .filter(|r| r.detected != Some(true))
+        .map(|r| r.spec.as_str())
+        .collect();
+    let worst = det
+        .iter()
+        .filter_map(|r| r.detect_ms.map(|m| (m, r.spec.as_str())))
+        .fold(None, |a: Option<(f64, &str)>, x| match a {
+            Some(a) if a.0 >= x.0 => Some(a),
+            _ => Some(x),
+        });
+    v.push(inv(
+        "every injected fault detected",
+        missed.is_empty() && det.len() == f.events.iter().filter(|r| r.kind != "load").count(),
+        format!(
+            "{}/{} shown in PLANT_STATUS{}{}",
+            det.len() - missed.len(),
+            det.len(),
+            worst
+                .map(|(m, s)| format!(", slowest {s} after {m:.1} ms"))
+                .unwrap_or_default(),
+            if missed.is_empty() {
+                String::new()
+            } else {
+                format!("; missed {}", missed.join(", "))
+            }
+        ),
+    ));
+
+    let not_rec: Vec<String> = f
+        .events
+        .iter()
+        .filter(|r| !r.recovered)
+        .map(|r| {
+            format!(
+                "{} (cleared {}, SWA rms {:.2} deg vs {:.2}, {} samples)",
+                r.spec, r.cleared, r.rms_deg, r.tol_deg, r.samples
+            )
+        })
+        .collect();
+    let worst_rms = f
+        .events
+        .iter()
+        .map(|r| (r.rms_deg / r.tol_deg.max(1e-9), r))
+        .fold(None, |a: Option<(f64, &EventResult)>, x| match a {
+            Some(a) if a.0 >= x.0 => Some(a),
+            _ => Some(x),
+        });
+    v.push(inv(
+        "recovered after every fault",
+        not_rec.is_empty(),
+        format!(
+            "{}/{} recovered (faults cleared, SWA within tolerance of the pre-fault period){}{}",
+            f.events.len() - not_rec.len(),
+            f.events.len(),
+            worst_rms
+                .map(|(_, r)| format!(
+                    "; worst {}: rms {:.3} deg (max {:.2}) vs tolerance {:.2} deg",
+                    r.spec, r.rms_deg, r.max_deg, r.tol_deg
+                ))
+                .unwrap_or_default(),
+            if not_rec.is_empty() {
+                String::new()
+            } else {
+                format!("; not: {}", not_rec.join("; "))
+            }
+        ),
+    ));
+
+    let gaps: u64 = o.counter_gaps.iter().sum::<u64>() + o.counter_repeats.iter().sum::<u64>();
+    v.push(inv(
+        "no frame lost that was not injected lost",
+        gaps == 0
+            && b.lost_frames == e.lost_frames
+            && b.repeated_frames == 0
+            && f.sim_tx_errors == 0
+            && f.link_rx_errors == 0
+            && b.tx_errors == 0,
+        format!(
+            "outputs: {gaps} alive-counter gaps/repeats over {} frames, longest STEERING_STATE \
+             gap {:.2} ms; inputs: {} frames lost by counter vs {} injected; simulator send \
+             errors {}, link rx errors {}, link tx errors {}",
+            o.total(),
+            o.steering_gap_max_ns as f64 / 1e6,
+            b.lost_frames,
+            e.lost_frames,
+            f.sim_tx_errors,
+            f.link_rx_errors,
+            b.tx_errors
+        ),
+    ));
+
+    let after: Vec<&(f64, u64)> = f.rss.iter().filter(|s| s.0 >= f.warmup_s).collect();
+    v.push(match (after.first(), after.iter().map(|s| s.1).max()) {
+        (Some(first), Some(max)) if after.len() >= 2 => {
+            let growth = max.saturating_sub(first.1);
+            let end = after.last().map_or(first.1, |s| s.1);
+            inv(
+                "resident memory does not grow after warm-up",
+                growth <= f.rss_tolerance_kib,
+                format!(
+                    "VmRSS {:.1} MiB at {:.0} s, max {:.1} MiB, end {:.1} MiB: +{} KiB \
+                     (tolerance {} KiB, {} samples)",
+                    first.1 as f64 / 1024.0,
+                    first.0,
+                    max as f64 / 1024.0,
+                    end as f64 / 1024.0,
+                    growth,
+                    f.rss_tolerance_kib,
+                    after.len()
+                ),
+            )
+        }
+        _ => inv(
+            "resident memory does not grow after warm-up",
+            false,
+            format!("only {} VmRSS samples after the warm-up", after.len()),
+        ),
+    });
+
+    v.push(inv(
+        "zero allocations in the RT threads",
+        f.allocator_installed && f.rt_allocations == 0 && f.link_allocations == 0,
+        if f.allocator_installed {
+            format!(
+                "{} in the EPAS/chassis loops after warm-up, {} on the CAN link thread",
+                f.rt_allocations, f.link_allocations
+            )
+        } else {
+            "counting allocator not installed: not measured".into()
+        },
+    ));
+
+    let co: Vec<String> = f
+        .loops
+        .iter()
+        .map(|l| {
+            format!(
+                "{}: {} compute overruns, {} overruns ({} periods skipped) in {} ticks",
+                l.name, l.compute_overruns, l.overruns, l.skipped, l.ticks
+            )
+        })
+        .collect();
+    v.push(inv(
+        "no overrun caused by compute",
+        !f.loops.is_empty() && f.loops.iter().all(|l| l.compute_overruns == 0),
+        co.join("; "),
+    ));
+    let cb: Vec<String> = f
+        .loops
+        .iter()
+        .map(|l| {
+            format!(
+                "{} p99.9 {} (budget {})",
+                l.name,
+                us(l.compute_p999_ns),
+                us(l.compute_budget_ns)
+            )
+        })
+        .collect();
+    v.push(inv(
+        "compute time within budget",
+        !f.loops.is_empty()
+            && f.loops
+                .iter()
+                .all(|l| l.compute_budget_ns == 0 || l.compute_p999_ns <= l.compute_budget_ns),
+        cb.join("; "),
+    ));
+    let epas = f.loops.iter().find(|l| l.name == "epas");
+    v.push(match (&f.baseline, epas) {
+        (
+            BaselineFacts::Measured {
+                p50_ns,
+                p99_ns,
+                max_ns,
+            },
+            Some(l),
+        ) => {
+            let k = f.wakeup_factor;
+            let ok = l.wakeup_p50_ns as f64 <= k * *p50_ns as f64
+                && l.wakeup_p99_ns as f64 <= k * *p99_ns as f64;
+            inv(
+                "EPAS wake-up latency within the factor of cyclictest's",
+                ok,
+                format!(
+                    "p50 {} vs cyclictest {} ({:.2}x), p99 {} vs {} ({:.2}x), max {} vs {}; \
+                     allowed {k}x",
+                    us(l.wakeup_p50_ns),
+                    us(*p50_ns),
+                    l.wakeup_p50_ns as f64 / (*p50_ns).max(1) as f64,
+                    us(l.wakeup_p99_ns),
+                    us(*p99_ns),
+                    l.wakeup_p99_ns as f64 / (*p99_ns).max(1) as f64,
+                    us(l.wakeup_max_ns),
+                    us(*max_ns)
+                ),
+            )
+        }
+        (BaselineFacts::Missing(why), Some(l)) => Invariant {
+            name: "EPAS wake-up latency within the factor of cyclictest's".into(),
+            pass: None,
+            figure: format!(
+                "not judged: {why}; p50 {}, p99 {}, max {}",
+                us(l.wakeup_p50_ns),
+                us(l.wakeup_p99_ns),
+                us(l.wakeup_max_ns)
+            ),
+        },
+        (_, None) => inv(
+            "EPAS wake-up latency within the factor of cyclictest's",
+            false,
+            "no EPAS loop figures".into(),
+        ),
+    });
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn sine(t_ns: u64) -> f64 {
+        0.3 * (2.0 * std::f64::consts::PI * 0.5 * t_ns as f64 * 1e-9).sin()
+    }
+
+    /// 1 kHz SWA samples of a 0.5 Hz sine from 0 to `end_ms`, with `f` applied.
+    fn swa(end_ms: u64, f: impl Fn(u64, f64) -> f64) -> Vec<(u64, f64)> {
+        (0..end_ms)
+            .map(|k| {
+                let t = k * MS + 200_000;
+                (t, f(t, sine(t)))
+            })
+            .collect()
+    }
+
+    fn status(end_ms: u64, f: impl Fn(u64) -> (u16, u16)) -> Vec<StatusSample> {
+        (0..end_ms / 10)
+            .map(|k| {
+                let t = k * 10 * MS;
+                let (c, p) = f(t);
+                StatusSample {
+                    t_ns: t,
+                    mode: 1,
+                    can_faults: c,
+                    plant_faults: p,
+                    overruns: 0,
+                }
+            })
+            .collect()
+    }
+
+    fn diag(t: u64, c: [u8; 7]) -> Option<DiagSample> {
+        Some(DiagSample {
+            t_ns: t,
+            counters: c,
+        })
+    }
+
+    fn cut_event() -> FaultEvent {
+        FaultEvent {
+            at: Duration::from_secs(10),
+            kind: FaultKind::Cut(Duration::from_secs(1)),
+        }
+    }
+
+    fn judge(
+        ev: FaultEvent,
+        s: &[(u64, f64)],
+        st: &[StatusSample],
+        before: [u8; 7],
+        after: [u8; 7],
+    ) -> EventResult {
+        judge_event(
+            &EventData {
+                event: ev,
+                t0_ns: 0,
+                swa: s,
+                status: st,
+                diag_before: diag(9 * 1000 * MS, before),
+                diag_after: diag(15 * 1000 * MS, after),
+            },
+            &Timing::default(),
+            &Tolerance::default(),
+            Duration::from_millis(50),
+            1,
+        )
+    }
+
+    #[test]
+    fn soak_compare_periodic_same_phase() {
+        let s = swa(20_000, |_, v| v);
+        let c = compare_periodic(
+            &s,
+            (13_000 * MS, 15_000 * MS),
+            (7_900 * MS, 9_900 * MS),
+            2_000 * MS,
+        );
+        assert!(c.samples >= 1990, "{c:?}");
+        assert!(c.rms < 1e-9 && c.max < 1e-9);
+        assert!((c.ref_pp - 0.6).abs() < 1e-3);
+        // A constant offset shows as that RMS.
+        let s2 = swa(20_000, |t, v| if t > 12_000 * MS { v + 0.01 } else { v });
+        let c = compare_periodic(
+            &s2,
+            (13_000 * MS, 15_000 * MS),
+            (7_900 * MS, 9_900 * MS),
+            2_000 * MS,
+        );
+        assert!((c.rms - 0.01).abs() < 1e-9, "{c:?}");
+    }
+
+    #[test]
+    fn soak_event_cut_detected_recovered_counted() {
+        // Link-lost bit from 10.05 s to 11.0 s, SWA collapses during the cut, back after.
+        let st = status(20_000, |t| {
+            if (10_050 * MS..11_000 * MS).contains(&t) {
+                (can_fault::LINK_LOST, 0)
+            } else {
+                (0, 0)
+            }
+        });
+        let s = swa(20_000, |t, v| {
+            if (10_000 * MS..12_000 * MS).contains(&t) {
+                0.0
+            } else {
+                v
+            }
+        });
+        let r = judge(
+            cut_event(),
+            &s,
+            &st,
+            [1, 0, 0, 0, 0, 0, 0],
+            [2, 0, 0, 0, 0, 0, 0],
+        );
+        assert_eq!(r.detected, Some(true));
+        assert!((r.detect_ms.unwrap() - 50.0).abs() < 1e-9);
+        assert!(r.cleared && r.within_tolerance && r.recovered, "{r:?}");
+        assert_eq!(r.counts_ok, Some(true));
+    }
+
+    #[test]
+    fn soak_event_failures_are_caught() {
+        let clean = status(20_000, |_| (0, 0));
+        let s_ok = swa(20_000, |_, v| v);
+        // Not detected: no LINK_LOST bit ever.
+        let r = judge(cut_event(), &s_ok, &clean, [0; 7], [1, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(r.detected, Some(false));
+        // Not recovered: the SWA stays offset by 3 deg after the cut.
+        let s_bad = swa(20_000, |t, v| if t > 10_000 * MS { v + 0.05 } else { v });
+        let r = judge(cut_event(), &s_bad, &clean, [0; 7], [1, 0, 0, 0, 0, 0, 0]);
+        assert!(!r.within_tolerance && !r.recovered, "{r:?}");
+        // Not cleared: the link-lost bit stays set.
+        let stuck = status(20_000, |t| {
+            if t > 10_050 * MS {
+                (can_fault::LINK_LOST, 0)
+            } else {
+                (0, 0)
+            }
+        });
+        let r = judge(cut_event(), &s_ok, &stuck, [0; 7], [1, 0, 0, 0, 0, 0, 0]);
+        assert!(r.detected == Some(true) && !r.cleared && !r.recovered);
+        // Miscounted: two link-lost events for one cut.
+        let r = judge(cut_event(), &s_ok, &clean, [0; 7], [2, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(r.counts_ok, Some(false));
+        // Too few samples to judge (outputs stopped): not within tolerance.
+        let short: Vec<(u64, f64)> = s_ok.iter().copied().filter(|x| x.0 < 12_500 * MS).collect();
+        let r = judge(cut_event(), &short, &clean, [0; 7], [1, 0, 0, 0, 0, 0, 0]);
+        assert!(!r.within_tolerance);
+    }
+
+    #[test]
+    fn soak_event_benign_fault_checked_during_fault() {
+        let ev = FaultEvent {
+            at: Duration::from_secs(10),
+            kind: FaultKind::Load(Duration::from_secs(2)),
+        };
+        let clean = status(20_000, |_| (0, 0));
+        // A glitch during the load is caught although it is over before the settle time.
+        let s = swa(20_000, |t, v| {
+            if (10_500 * MS..11_500 * MS).contains(&t) {
+                v + 0.2
+            } else {
+                v
+            }
+        });
+        let r = judge(ev, &s, &clean, [0; 7], [0; 7]);
+        assert_eq!(r.detected, None);
+        assert!(!r.within_tolerance, "{r:?}");
+        let r = judge(ev, &swa(20_000, |_, v| v), &clean, [0; 7], [0; 7]);
+        assert!(r.recovered && r.counts_ok == Some(true));
+    }
+
+    #[test]
+    fn soak_expected_counts_and_diag_wrap() {
+        let s = FaultSchedule::parse("cut100ms@5s,cut30ms@10s,crcx5@15s,dlcx3@20s,counterx4@25s,unknownx20@30s,rangex3@35s,chassis@40s,load@45s").unwrap();
+        let e = expected(&s, Duration::from_millis(50));
+        assert_eq!(e.diag, [1, 5, 3, 3, 20, 3, 28]);
+        assert_eq!(e.lost_frames, 5 + 3 + 4);
+        assert_eq!(e.injected.cuts, 2);
+        assert_eq!(e.injected.counter_jumps, 1);
+        assert_eq!(
+            diag_delta(&[15, 250, 0, 0, 0, 0, 255], &[1, 4, 0, 0, 0, 0, 3]),
+            [2, 10, 0, 0, 0, 0, 4]
+        );
+    }
+
+    fn good_facts() -> (RunFacts, Expected) {
+        let s = FaultSchedule::parse("crcx5@10s").unwrap();
+        let e = expected(&s, Duration::from_millis(50));
+        let mut out = OutputCheck::default();
+        out.frames = [1000, 1000, 100, 10];
+        let f = RunFacts {
+            duration_s: 20.0,
+            warmup_s: 5.0,
+            out,
+            wire: WireCounts {
+                torque_frames: 1000,
+                bad_crc: 5,
+                counter_jumps: 1,
+                counter_skipped: 5,
+                ..Default::default()
+            },
+            bridge: BridgeCounts {
+                crc_errors: 5,
+                counter_errors: 1,
+                lost_frames: 5,
+                dropped: 5,
+                ..Default::default()
+            },
+            injected: InjectedCounts {
+                crc: 5,
+                ..Default::default()
+            },
+            sim_tx_errors: 0,
+            link_rx_errors: 0,
+            events: vec![EventResult {
+                spec: "crcx5@10s".into(),
+                kind: "crc".into(),
+                at_s: 10.0,
+                detected: Some(true),
+                detect_ms: Some(3.0),
+                cleared: true,
+                status_samples: 100,
+                rms_deg: 0.1,
+                max_deg: 0.2,
+                tol_deg: 1.0,
+                ref_pp_deg: 30.0,
+                samples: 5000,
+                within_tolerance: true,
+                recovered: true,
+                counts_ok: Some(true),
+                diag_delta: [0, 5, 1, 0, 0, 0, 5],
+                diag_expected: [0, 5, 1, 0, 0, 0, 5],
+            }],
+            rss: vec![(1.0, 30_000), (6.0, 40_000), (10.0, 40_100), (19.0, 40_050)],
+            rss_tolerance_kib: 2048,
+            allocator_installed: true,
+            rt_allocations: 0,
+            link_allocations: 0,
+            loops: vec![LoopFacts {
+                name: "epas".into(),
+                ticks: 20_000,
+                compute_p999_ns: 8_000,
+                compute_budget_ns: 20_000,
+                wakeup_p50_ns: 50_000,
+                wakeup_p99_ns: 100_000,
+                ..Default::default()
+            }],
+            baseline: BaselineFacts::Measured {
+                p50_ns: 50_000,
+                p99_ns: 100_000,
+                max_ns: 1_000_000,
+            },
+            wakeup_factor: 1.2,
+        };
+        (f, e)
+    }
+
+    #[test]
+    fn soak_invariants_all_pass_on_good_facts() {
+        let (f, e) = good_facts();
+        let v = evaluate(&f, &e);
+        assert_eq!(v.len(), 11);
+        for i in &v {
+            assert_eq!(i.pass, Some(true), "{}: {}", i.name, i.figure);
+        }
+    }
+
+    #[test]
+    fn soak_invariants_each_can_fail() {
+        let fails = |f: &RunFacts, e: &Expected, name: &str| {
+            let v = evaluate(f, e);
+            let i = v.iter().find(|i| i.name.contains(name)).unwrap();
+            assert_eq!(i.pass, Some(false), "{name}: {}", i.figure);
+            assert_eq!(
+                v.iter().filter(|i| i.pass == Some(false)).count(),
+                1,
+                "only `{name}` should fail: {v:#?}"
+            );
+        };
+        let (g, e) = good_facts();
+        let mut f = g.clone();
+        f.out.out_of_range = 1;
+        fails(&f, &e, "out-of-range");
+        let mut f = g.clone();
+        f.bridge.out_nan = 1;
+        fails(&f, &e, "out-of-range");
+        let mut f = g.clone();
+        f.injected.crc = 4;
+        fails(&f, &e, "injected as scheduled");
+        let mut f = g.clone();
+        f.bridge.crc_errors = 6;
+        fails(&f, &e, "counted exactly");
+        let mut f = g.clone();
+        f.events[0].counts_ok = Some(false);
+        fails(&f, &e, "counted exactly");
+        let mut f = g.clone();
+        f.events[0].detected = Some(false);
+        fails(&f, &e, "detected");
+        let mut f = g.clone();
+        f.events[0].recovered = false;
+        fails(&f, &e, "recovered");
+        let mut f = g.clone();
+        f.out.counter_gaps[0] = 1;
+        fails(&f, &e, "frame lost");
+        let mut f = g.clone();
+        f.sim_tx_errors = 2;
+        fails(&f, &e, "frame lost");
+        let mut f = g.clone();
+        f.rss.push((19.5, 45_000));
+        fails(&f, &e, "resident memory");
+        let mut f = g.clone();
+        f.rt_allocations = 3;
+        fails(&f, &e, "allocations");
+        let mut f = g.clone();
+        f.allocator_installed = false;
+        fails(&f, &e, "allocations");
+        let mut f = g.clone();
+        f.loops[0].compute_overruns = 1;
+        fails(&f, &e, "overrun caused by compute");
+        let mut f = g.clone();
+        f.loops[0].compute_p999_ns = 25_000;
+        fails(&f, &e, "within budget");
+        let mut f = g.clone();
+        f.loops[0].wakeup_p99_ns = 130_000;
+        fails(&f, &e, "wake-up latency");
+        let mut f = g;
+        f.baseline = BaselineFacts::Missing("cyclictest not installed".into());
+        let v = evaluate(&f, &e);
+        assert_eq!(v.last().unwrap().pass, None);
+        assert!(v.last().unwrap().figure.contains("not installed"));
+    }
+}

@@ -1,0 +1,594 @@
+//! The soak's fault schedule: parsing `--faults SPEC`, the default schedule (every kind once,
+//! spread over the run), and the time windows each fault is judged in.
+//!
+//! # SPEC
+//! A comma-separated list of `KIND[ARG]@TIME`, TIME from the start of the soak:
+//!
+//! | kind | ARG | fault |
+//! |---|---|---|
+//! | `cut<D>` | duration (default 100ms) | DRIVER_TORQUE stream stopped for D (link-lost when D > 50 ms) |
+//! | `crc[xN]` | frames (default 5) | N consecutive DRIVER_TORQUE frames with a corrupted CRC |
+//! | `counter[xK]` | values skipped (default 3, 1..=13) | one alive-counter jump of K + 1 |
+//! | `dlc[xN]` | frames (default 3) | N DRIVER_TORQUE frames one byte short |
+//! | `unknown[xN]` | frames (default 20) | a burst of N frames with an id not in the DBC |
+//! | `range[xN]` | frames (default 3) | N DRIVER_TORQUE frames at 30 Nm (DBC range +-25 Nm) |
+//! | `chassis[<D>]` | down time (default 500ms) | the chassis loop stopped, restarted after D |
+//! | `load[<D>]` | duration (default 2s) | a busy thread pinned to the EPAS core for D |
+//!
+//! Durations: a number with `ms`, `s`, `m` or `h` (`100ms`, `1.5s`, `1m30s`); a bare number is
+//! seconds. `none` is the empty schedule; `default` the default one. Example:
+//! `cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s`.
+
+use std::fmt;
+use std::time::Duration;
+
+/// Default frames / values of the count faults.
+pub const DEFAULT_CRC: u32 = 5;
+pub const DEFAULT_COUNTER_SKIP: u8 = 3;
+pub const DEFAULT_DLC: u32 = 3;
+pub const DEFAULT_UNKNOWN: u32 = 20;
+pub const DEFAULT_RANGE: u32 = 3;
+/// Raw DT_Torque of an out-of-range frame (1 mNm/bit: 30 Nm, the DBC allows +-25 Nm).
+pub const RANGE_RAW: i64 = 30_000;
+/// Identifier of the unknown-id burst (not in the default DBC).
+pub const UNKNOWN_ID: u32 = 0x7A0;
+/// Extra time a chassis restart takes beyond its down time (stop at a period boundary, join
+/// the running grid 100 ms ahead).
+pub const CHASSIS_RESTART_SLACK: Duration = Duration::from_millis(250);
+
+/// One kind of fault with its parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Torque stream cut for the duration.
+    Cut(Duration),
+    /// Frames with a corrupted CRC.
+    Crc(u32),
+    /// One counter jump skipping this many values.
+    Counter(u8),
+    /// Frames with a wrong DLC.
+    Dlc(u32),
+    /// Frames with an unknown id.
+    Unknown(u32),
+    /// Frames with an out-of-range torque.
+    Range(u32),
+    /// Chassis down for the duration.
+    Chassis(Duration),
+    /// CPU load on the EPAS core for the duration.
+    Load(Duration),
+}
+
+fn fmt_duration(d: Duration) -> String {
+    let ms = d.as_millis();
+    if ms % 1000 == 0 {
+        format!("{}s", ms / 1000)
+    } else if d.subsec_nanos() % 1_000_000 == 0 {
+        format!("{ms}ms")
+    } else {
+        format!("{}s", d.as_secs_f64())
+    }
+}
+
+impl fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FaultKind::Cut(d) => write!(f, "cut{}", fmt_duration(*d)),
+            FaultKind::Crc(n) => write!(f, "crcx{n}"),
+            FaultKind::Counter(k) => write!(f, "counterx{k}"),
+            FaultKind::Dlc(n) => write!(f, "dlcx{n}"),
+            FaultKind::Unknown(n) => write!(f, "unknownx{n}"),
+            FaultKind::Range(n) => write!(f, "rangex{n}"),
+            FaultKind::Chassis(d) => write!(f, "chassis{}", fmt_duration(*d)),
+            FaultKind::Load(d) => write!(f, "load{}", fmt_duration(*d)),
+        }
+    }
+}
+
+impl FaultKind {
+    /// The kind's name (`cut`, `crc`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            FaultKind::Cut(_) => "cut",
+            FaultKind::Crc(_) => "crc",
+            FaultKind::Counter(_) => "counter",
+            FaultKind::Dlc(_) => "dlc",
+            FaultKind::Unknown(_) => "unknown",
+            FaultKind::Range(_) => "range",
+            FaultKind::Chassis(_) => "chassis",
+            FaultKind::Load(_) => "load",
+        }
+    }
+
+    /// How long the fault is active (frame faults: one frame per 1 ms torque period).
+    pub fn active(&self) -> Duration {
+        match *self {
+            FaultKind::Cut(d) | FaultKind::Load(d) => d,
+            FaultKind::Chassis(d) => d + CHASSIS_RESTART_SLACK,
+            FaultKind::Crc(n) | FaultKind::Dlc(n) | FaultKind::Range(n) => {
+                Duration::from_millis(u64::from(n))
+            }
+            FaultKind::Counter(_) | FaultKind::Unknown(_) => Duration::from_millis(1),
+        }
+    }
+
+    /// True when the fault is expected to move the outputs (torque lost, a torque kick, the
+    /// chassis force held). The others (dropped single frames, unknown ids, CPU load) must not:
+    /// the outputs are checked against the reference during the fault too.
+    pub fn disturbs_outputs(&self) -> bool {
+        matches!(
+            self,
+            FaultKind::Cut(_) | FaultKind::Range(_) | FaultKind::Chassis(_)
+        )
+    }
+
+    /// Every kind once with its default parameter (both cut lengths), in the default order.
+    pub fn defaults() -> Vec<FaultKind> {
+        vec![
+            FaultKind::Cut(Duration::from_millis(100)),
+            FaultKind::Crc(DEFAULT_CRC),
+            FaultKind::Counter(DEFAULT_COUNTER_SKIP),
+            FaultKind::Dlc(DEFAULT_DLC),
+            FaultKind::Unknown(DEFAULT_UNKNOWN),
+            FaultKind::Range(DEFAULT_RANGE),
+            FaultKind::Cut(Duration::from_secs(1)),
+            FaultKind::Chassis(Duration::from_millis(500)),
+            FaultKind::Load(Duration::from_secs(2)),
+        ]
+    }
+}
+
+/// A fault at a time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FaultEvent {
+    /// From the soak's start.
+    pub at: Duration,
+    /// What.
+    pub kind: FaultKind,
+}
+
+/// The time constants of the recovery check.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Timing {
+    /// Period of the (periodic) driver torque: outputs are compared with the same phase one or
+    /// more periods earlier.
+    pub period: Duration,
+    /// Time allowed after the fault's end before the outputs must be back.
+    pub settle: Duration,
+    /// Gap between the reference window and the fault.
+    pub margin: Duration,
+    /// Time from the start before the first fault (start-up, link calibration, one reference
+    /// period).
+    pub warmup: Duration,
+    /// How long after the fault's end its detection may show in PLANT_STATUS.
+    pub detect_after: Duration,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            period: Duration::from_secs(2),
+            settle: Duration::from_secs(2),
+            margin: Duration::from_millis(100),
+            warmup: Duration::from_secs(5),
+            detect_after: Duration::from_millis(500),
+        }
+    }
+}
+
+/// The windows an event is judged in (from the soak's start).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Windows {
+    /// Fault start.
+    pub start: Duration,
+    /// Fault end (start + active).
+    pub end: Duration,
+    /// Detection must show in [start, detect_end].
+    pub detect_end: Duration,
+    /// Outputs compared with the reference in [check_start, check_end]. For a fault that
+    /// disturbs the outputs check_start = end + settle, else check_start = start.
+    pub check_start: Duration,
+    /// End of the check window (end + settle + one period).
+    pub check_end: Duration,
+    /// The reference: one clean period before the fault, [ref_start, ref_end].
+    pub ref_start: Duration,
+    /// End of the reference period (start - margin).
+    pub ref_end: Duration,
+}
+
+impl FaultEvent {
+    /// Its windows under `t`.
+    pub fn windows(&self, t: &Timing) -> Windows {
+        let end = self.at + self.kind.active();
+        let check_end = end + t.settle + t.period;
+        let ref_end = self.at.saturating_sub(t.margin);
+        Windows {
+            start: self.at,
+            end,
+            detect_end: end + t.detect_after,
+            check_start: if self.kind.disturbs_outputs() {
+                end + t.settle
+            } else {
+                self.at
+            },
+            check_end,
+            ref_start: ref_end.saturating_sub(t.period),
+            ref_end,
+        }
+    }
+}
+
+/// Time an event needs before the next one may start: active + settle + the check period +
+/// the next event's reference margin (the next reference period may overlap this check).
+pub fn need(kind: &FaultKind, t: &Timing) -> Duration {
+    kind.active() + t.settle + t.period + t.margin
+}
+
+/// Parses `100ms`, `1.5s`, `2m`, `1h`, `1m30s`, or a bare number of seconds.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    if s.is_empty() {
+        return Err("empty duration".into());
+    }
+    if let Ok(v) = s.parse::<f64>() {
+        return secs(v, s);
+    }
+    let mut total = 0.0;
+    let mut rest = s;
+    while !rest.is_empty() {
+        let num_len = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .ok_or_else(|| format!("duration `{s}`: number without a unit at the end"))?;
+        if num_len == 0 {
+            return Err(format!("duration `{s}`: expected a number at `{rest}`"));
+        }
+        let v: f64 = rest[..num_len]
+            .parse()
+            .map_err(|_| format!("duration `{s}`: bad number `{}`", &rest[..num_len]))?;
+        rest = &rest[num_len..];
+        let unit_len = rest
+            .find(|c: char| c.is_ascii_digit() || c == '.')
+            .unwrap_or(rest.len());
+        let k = match &rest[..unit_len] {
+            "ms" => 1e-3,
+            "s" => 1.0,
+            "m" | "min" => 60.0,
+            "h" => 3600.0,
+            u => return Err(format!("duration `{s}`: unknown unit `{u}` (ms, s, m, h)")),
+        };
+        total += v * k;
+        rest = &rest[unit_len..];
+    }
+    secs(total, s)
+}
+
+fn secs(v: f64, s: &str) -> Result<Duration, String> {
+    if !v.is_finite() || v < 0.0 || v > 1e9 {
+        return Err(format!("duration `{s}` out of range"));
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+fn parse_count(kind: &str, arg: &str, default: u32) -> Result<u32, String> {
+    if arg.is_empty() {
+        return Ok(default);
+    }
+    let n = arg
+        .strip_prefix('x')
+        .ok_or_else(|| format!("`{kind}{arg}`: the count is written `{kind}xN`"))?;
+    let n: u32 = n
+        .parse()
+        .map_err(|_| format!("`{kind}{arg}`: bad count `{n}`"))?;
+    if n == 0 || n > 1000 {
+        return Err(format!("`{kind}{arg}`: count must be 1..=1000"));
+    }
+    Ok(n)
+}
+
+fn parse_kind(s: &str) -> Result<FaultKind, String> {
+    let name_len = s.find(|c: char| !c.is_ascii_lowercase()).unwrap_or(s.len());
+    let (name, arg) = s.split_at(name_len);
+    let dur = |default_ms: u64| -> Result<Duration, String> {
+        if arg.is_empty() {
+            Ok(Duration::from_millis(default_ms))
+        } else {
+            parse_duration(arg)
+        }
+    };
+    // "counter" contains letters only, but "x3" after a name would be absorbed by the
+    // lower-case scan: split "counterx3" as "counter" + "x3".
+    let (name, arg) = match name.strip_suffix('x') {
+        Some(n) if arg.chars().next().is_some_and(|c| c.is_ascii_digit()) => (n, &s[n.len()..]),
+        _ => (name, arg),
+    };
+    let k = match name {
+        "cut" => FaultKind::Cut(dur(100)?),
+        "crc" => FaultKind::Crc(parse_count(name, arg, DEFAULT_CRC)?),
+        "counter" => {
+            let k = parse_count(name, arg, u32::from(DEFAULT_COUNTER_SKIP))?;
+            // A jump of 16 (a 4-bit counter) would look like a repeated frame, 17 like none.
+            if !(1..=13).contains(&k) {
+                return Err(format!("`{s}`: counter skip must be 1..=13"));
+            }
+            FaultKind::Counter(k as u8)
+        }
+        "dlc" => FaultKind::Dlc(parse_count(name, arg, DEFAULT_DLC)?),
+        "unknown" => FaultKind::Unknown(parse_count(name, arg, DEFAULT_UNKNOWN)?),
+        "range" => FaultKind::Range(parse_count(name, arg, DEFAULT_RANGE)?),
+        "chassis" => FaultKind::Chassis(dur(500)?),
+        "load" => FaultKind::Load(dur(2000)?),
+        _ => {
+            return Err(format!(
+                "unknown fault `{s}` (cut<D>, crc[xN], counter[xK], dlc[xN], unknown[xN], \
+                 range[xN], chassis[<D>], load[<D>])"
+            ))
+        }
+    };
+    match k {
+        FaultKind::Cut(d) | FaultKind::Chassis(d) | FaultKind::Load(d) if d.is_zero() => {
+            Err(format!("`{s}`: the duration must be positive"))
+        }
+        FaultKind::Crc(n) | FaultKind::Dlc(n) if n >= 40 => Err(format!(
+            "`{s}`: at most 39 frames (40 ms without a valid frame would be a cut)"
+        )),
+        _ => Ok(k),
+    }
+}
+
+/// The faults of a soak, in time order.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct FaultSchedule {
+    /// Events sorted by time.
+    pub events: Vec<FaultEvent>,
+}
+
+impl fmt::Display for FaultSchedule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.events.is_empty() {
+            return write!(f, "none");
+        }
+        let parts: Vec<String> = self
+            .events
+            .iter()
+            .map(|e| format!("{}@{}", e.kind, fmt_duration(e.at)))
+            .collect();
+        write!(f, "{}", parts.join(","))
+    }
+}
+
+impl FaultSchedule {
+    /// Parses a SPEC (see the module documentation); the result is sorted by time.
+    pub fn parse(spec: &str) -> Result<Self, String> {
+        let spec = spec.trim();
+        if spec.is_empty() || spec == "none" {
+            return Ok(Self::default());
+        }
+        let mut events = Vec::new();
+        for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let (k, at) = item
+                .split_once('@')
+                .ok_or_else(|| format!("`{item}`: expected KIND@TIME, e.g. cut100ms@10s"))?;
+            events.push(FaultEvent {
+                at: parse_duration(at).map_err(|e| format!("`{item}`: {e}"))?,
+                kind: parse_kind(k.trim())?,
+            });
+        }
+        events.sort_by_key(|e| e.at);
+        Ok(Self { events })
+    }
+
+    /// Every kind once ([`FaultKind::defaults`]), spread over `duration`: after the warm-up,
+    /// each event gets the time it needs ([`need`]) plus an equal share of the spare time.
+    pub fn default_for(duration: Duration, t: &Timing) -> Result<Self, String> {
+        Self::spread(FaultKind::defaults(), duration, t)
+    }
+
+    /// `kinds` in order, spread over `duration` as [`FaultSchedule::default_for`] does.
+    pub fn spread(kinds: Vec<FaultKind>, duration: Duration, t: &Timing) -> Result<Self, String> {
+        let needed: Duration = kinds.iter().map(|k| need(k, t)).sum();
+        let total = t.warmup + needed;
+        if total > duration {
+            return Err(format!(
+                "the schedule needs {:.1} s ({:.1} s warm-up + {:.1} s for {} faults), the soak \
+                 lasts {:.1} s: lengthen --duration or give --faults",
+                total.as_secs_f64(),
+                t.warmup.as_secs_f64(),
+                needed.as_secs_f64(),
+                kinds.len(),
+                duration.as_secs_f64()
+            ));
+        }
+        let spare = if kinds.is_empty() {
+            Duration::ZERO
+        } else {
+            (duration - total) / kinds.len() as u32
+        };
+        let mut at = t.warmup;
+        let mut events = Vec::new();
+        for k in kinds {
+            // Round to whole milliseconds for a readable SPEC.
+            let ms = Duration::from_millis(at.as_millis() as u64);
+            events.push(FaultEvent { at: ms, kind: k });
+            at += need(&k, t) + spare;
+        }
+        Ok(Self { events })
+    }
+
+    /// Checks that every event fits: the first after the warm-up, each with its reference
+    /// period clean of the previous event's disturbance, the last checked before the end.
+    pub fn check(&self, duration: Duration, t: &Timing) -> Result<(), String> {
+        let mut prev: Option<&FaultEvent> = None;
+        for e in &self.events {
+            let w = e.windows(t);
+            if e.at < t.warmup {
+                return Err(format!(
+                    "{}@{}: faults start after the {:.1} s warm-up",
+                    e.kind,
+                    fmt_duration(e.at),
+                    t.warmup.as_secs_f64()
+                ));
+            }
+            if let Some(p) = prev {
+                let pw = p.windows(t);
+                let clean_from = pw.end + t.settle;
+                if w.ref_start < clean_from {
+                    return Err(format!(
+                        "{}@{} comes too soon after {}@{}: it needs {:.2} s from it (fault, \
+                         {:.1} s settle, {:.1} s reference period, {:.1} s margin)",
+                        e.kind,
+                        fmt_duration(e.at),
+                        p.kind,
+                        fmt_duration(p.at),
+                        need(&p.kind, t).as_secs_f64(),
+                        t.settle.as_secs_f64(),
+                        t.period.as_secs_f64(),
+                        t.margin.as_secs_f64()
+                    ));
+                }
+            }
+            if w.check_end > duration {
+                return Err(format!(
+                    "{}@{}: its recovery check ends at {:.1} s, after the soak's {:.1} s",
+                    e.kind,
+                    fmt_duration(e.at),
+                    w.check_end.as_secs_f64(),
+                    duration.as_secs_f64()
+                ));
+            }
+            prev = Some(e);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    #[test]
+    fn soak_schedule_durations_parse() {
+        assert_eq!(parse_duration("100ms").unwrap(), ms(100));
+        assert_eq!(parse_duration("1.5s").unwrap(), ms(1500));
+        assert_eq!(parse_duration("1m30s").unwrap(), ms(90_000));
+        assert_eq!(parse_duration("2h").unwrap(), ms(7_200_000));
+        assert_eq!(parse_duration("60").unwrap(), ms(60_000));
+        assert!(parse_duration("10x").is_err());
+        assert!(parse_duration("s").is_err());
+        assert!(parse_duration("").is_err());
+        assert!(parse_duration("-1s").is_err());
+    }
+
+    #[test]
+    fn soak_schedule_spec_parses_every_kind() {
+        let s = FaultSchedule::parse(
+            "cut1s@20s, cut100ms@10s,crc@30s,counterx5@34s,dlcx2@38s,unknownx50@42s,range@46s,\
+             chassis@50s,load3s@56s,chassis1s@70s,crcx7@80s",
+        )
+        .unwrap();
+        let kinds: Vec<FaultKind> = s.events.iter().map(|e| e.kind).collect();
+        assert_eq!(
+            kinds,
+            vec![
+                FaultKind::Cut(ms(100)),
+                FaultKind::Cut(ms(1000)),
+                FaultKind::Crc(DEFAULT_CRC),
+                FaultKind::Counter(5),
+                FaultKind::Dlc(2),
+                FaultKind::Unknown(50),
+                FaultKind::Range(DEFAULT_RANGE),
+                FaultKind::Chassis(ms(500)),
+                FaultKind::Load(ms(3000)),
+                FaultKind::Chassis(ms(1000)),
+                FaultKind::Crc(7),
+            ]
+        );
+        assert_eq!(s.events[0].at, ms(10_000));
+        // Display gives a SPEC that parses back to the same schedule.
+        assert_eq!(FaultSchedule::parse(&s.to_string()).unwrap(), s);
+        assert_eq!(FaultSchedule::parse("none").unwrap().events.len(), 0);
+    }
+
+    #[test]
+    fn soak_schedule_spec_errors() {
+        for bad in [
+            "cut",           // no time
+            "cut@",          // empty time
+            "boom@1s",       // unknown kind
+            "crc5@1s",       // count without x
+            "counterx16@1s", // would look like a repeated frame
+            "counterx0@1s",
+            "crcx40@1s", // that is a cut
+            "cut0s@1s",
+            "load3q@1s",
+        ] {
+            assert!(FaultSchedule::parse(bad).is_err(), "{bad} should not parse");
+        }
+    }
+
+    #[test]
+    fn soak_schedule_default_fits_60s_and_passes_check() {
+        let t = Timing::default();
+        let d = Duration::from_secs(60);
+        let s = FaultSchedule::default_for(d, &t).unwrap();
+        assert_eq!(s.events.len(), 9);
+        let names: std::collections::BTreeSet<&str> =
+            s.events.iter().map(|e| e.kind.name()).collect();
+        assert_eq!(names.len(), 8, "every kind once (cut twice)");
+        s.check(d, &t).unwrap();
+        assert!(s.events[0].at >= t.warmup);
+        // Spread: the last check ends within the run, not much before its end.
+        let last = s.events.last().unwrap().windows(&t);
+        assert!(last.check_end <= d && last.check_end > d - Duration::from_secs(3));
+        // Too short a soak for the default schedule is an error that says why.
+        let e = FaultSchedule::default_for(Duration::from_secs(30), &t).unwrap_err();
+        assert!(e.contains("needs"), "{e}");
+        // A long soak spreads the same faults over the whole run.
+        let long = FaultSchedule::default_for(Duration::from_secs(1800), &t).unwrap();
+        long.check(Duration::from_secs(1800), &t).unwrap();
+        assert!(long.events[8].at > Duration::from_secs(1500));
+    }
+
+    #[test]
+    fn soak_schedule_check_rejects_crowded_and_late_events() {
+        let t = Timing::default();
+        let d = Duration::from_secs(60);
+        // Second cut's reference period overlaps the first cut's settle time.
+        let s = FaultSchedule::parse("cut1s@10s,crc@14s").unwrap();
+        assert!(s.check(d, &t).unwrap_err().contains("too soon"));
+        assert!(FaultSchedule::parse("cut1s@10s,crc@15.2s")
+            .unwrap()
+            .check(d, &t)
+            .is_ok());
+        assert!(FaultSchedule::parse("crc@2s")
+            .unwrap()
+            .check(d, &t)
+            .is_err());
+        assert!(FaultSchedule::parse("load@57s")
+            .unwrap()
+            .check(d, &t)
+            .unwrap_err()
+            .contains("after the soak"));
+    }
+
+    #[test]
+    fn soak_schedule_windows() {
+        let t = Timing::default();
+        let e = FaultEvent {
+            at: ms(10_000),
+            kind: FaultKind::Cut(ms(1000)),
+        };
+        let w = e.windows(&t);
+        assert_eq!(w.end, ms(11_000));
+        assert_eq!(w.check_start, ms(13_000));
+        assert_eq!(w.check_end, ms(15_000));
+        assert_eq!((w.ref_start, w.ref_end), (ms(7_900), ms(9_900)));
+        // A benign fault is checked from its start.
+        let e = FaultEvent {
+            at: ms(10_000),
+            kind: FaultKind::Load(ms(2000)),
+        };
+        assert_eq!(e.windows(&t).check_start, ms(10_000));
+    }
+}
