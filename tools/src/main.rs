@@ -4,6 +4,7 @@
 //! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
 //! (`drive`), soak tests and latency reports.
 
+mod can_link;
 mod commands;
 mod csv;
 mod plot;
@@ -16,6 +17,11 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use rt_core::config::{self, PlantConfig};
 use std::path::PathBuf;
+
+/// Counts allocations so `steerplant run` can prove its RT loops allocate nothing.
+#[global_allocator]
+static ALLOC: rt_core::runtime::alloc::CountingAllocator =
+    rt_core::runtime::alloc::CountingAllocator;
 
 #[derive(Parser)]
 #[command(
@@ -45,6 +51,10 @@ enum Command {
     Rig(commands::rig::RigTest),
     /// Latency report of a run directory (.hlog files): Markdown + HTML with SVG plots.
     Report(commands::report::ReportArgs),
+    /// The real-time plant: EPAS 1 kHz + chassis 100 Hz loops over the bus, latency report.
+    Run(commands::run::RunArgs),
+    /// The platform's latency floor: cyclictest at the EPAS loop's interval/priority/core.
+    Baseline(commands::baseline::BaselineArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -68,6 +78,8 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
         Command::Report(args) => commands::report::run(&load_config(cli)?, args),
+        Command::Run(args) => commands::run::run(&load_config(cli)?, args),
+        Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(

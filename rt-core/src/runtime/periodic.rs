@@ -21,6 +21,24 @@ use super::timer::{monotonic_now_ns, MonotonicClock, PeriodicTimer, Tick};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+thread_local! {
+    static WAITED_NS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// Called from a tick closure: `ns` of this tick were spent waiting for a peer (e.g. the
+/// chassis spinning briefly for a late EPAS value), not computing. The loop subtracts them from
+/// the tick's compute time, so the compute histogram and budget judge the model alone.
+/// Allocation-free (a `const` thread-local).
+#[inline]
+pub fn note_wait_ns(ns: u64) {
+    WAITED_NS.with(|w| w.set(w.get() + ns));
+}
+
+#[inline]
+fn take_waited_ns() -> u64 {
+    WAITED_NS.with(|w| w.replace(0))
+}
+
 /// What the per-tick closure tells the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Control {
@@ -51,6 +69,9 @@ pub struct LoopSpec {
     /// (EPAS step k at start + k·1 ms, chassis step j at start + j·10 ms). `None`: one period
     /// after the setup closure returned.
     pub start_at_ns: Option<u64>,
+    /// Step index of the first tick (at `start_at_ns`): non-zero for a loop joining a running
+    /// step grid.
+    pub first_step: u64,
     /// The loop stops at the next period boundary once this is set.
     pub stop: Arc<AtomicBool>,
     /// Also stop on SIGINT/SIGTERM ([`signal::stop_requested`]).
@@ -70,6 +91,7 @@ impl LoopSpec {
             warmup_ticks: 10,
             max_ticks: 0,
             start_at_ns: None,
+            first_step: 0,
             stop: Arc::new(AtomicBool::new(false)),
             stop_on_signal: true,
         }
@@ -144,7 +166,9 @@ where
             setup(status).map_err(|e| format!("{}: setup failed: {e}", spec.rt.name))?;
         let mut stats = stats;
         let mut timer = match spec.start_at_ns {
-            Some(s) => PeriodicTimer::starting_at(MonotonicClock, spec.period_ns, s),
+            Some(s) => {
+                PeriodicTimer::starting_at_step(MonotonicClock, spec.period_ns, s, spec.first_step)
+            }
             None => PeriodicTimer::monotonic(spec.period_ns),
         };
         let mut n: u64 = 0;
@@ -159,7 +183,11 @@ where
             let tick = timer.wait();
             let ctl = tick_fn(&tick);
             let end = timer.now_ns();
-            stats.record(&tick, end.saturating_sub(tick.woke_ns));
+            let waited = take_waited_ns();
+            stats.record(
+                &tick,
+                end.saturating_sub(tick.woke_ns).saturating_sub(waited),
+            );
             stats.maybe_handoff(end);
             last_step = tick.step;
             n += 1;

@@ -1,6 +1,8 @@
 //! One module per subcommand.
 
+pub mod baseline;
 pub mod paper;
 pub mod report;
 pub mod rig;
+pub mod run;
 pub mod sim;
