@@ -4,7 +4,6 @@
 //! `paper`), the virtual steering rig (`rig`), the platform baseline, the simulator emulator
 //! (`drive`), soak tests and latency reports.
 
-mod can_link;
 mod commands;
 mod csv;
 mod plot;
@@ -12,6 +11,10 @@ mod report;
 #[allow(dead_code)] // until the orchestration uses every part
 mod soak;
 mod spectral;
+
+// The CAN link lives in the library (tests and the soak helper drive it in-process);
+// `crate::can_link` names it here.
+use steerplant::can_link;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -55,6 +58,8 @@ enum Command {
     Run(commands::run::RunArgs),
     /// The platform's latency floor: cyclictest at the EPAS loop's interval/priority/core.
     Baseline(commands::baseline::BaselineArgs),
+    /// Simulator emulator: DRIVER_TORQUE from a scenario at 1 kHz, the plant's frames back.
+    Drive(commands::drive::DriveArgs),
     /// Print the effective configuration (after --config and --set) as TOML.
     Config,
 }
@@ -80,6 +85,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Report(args) => commands::report::run(&load_config(cli)?, args),
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
+        Command::Drive(args) => commands::drive::run(args),
         Command::Config => {
             let config = load_config(cli)?;
             print!(

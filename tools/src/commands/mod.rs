@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod baseline;
+pub mod drive;
 pub mod paper;
 pub mod report;
 pub mod rig;
