@@ -8,7 +8,6 @@ mod commands;
 mod csv;
 mod plot;
 mod report;
-#[allow(dead_code)] // until the orchestration uses every part
 mod soak;
 mod spectral;
 
@@ -52,6 +51,8 @@ enum Command {
     /// The virtual steering rig (paper Figs 3, 4), controller off.
     #[command(subcommand)]
     Rig(commands::rig::RigTest),
+    /// Soak test: the full plant with the simulator emulator and a fault schedule.
+    Soak(commands::soak::SoakArgs),
     /// Latency report of a run directory (.hlog files): Markdown + HTML with SVG plots.
     Report(commands::report::ReportArgs),
     /// The real-time plant: EPAS 1 kHz + chassis 100 Hz loops over the bus, latency report.
@@ -83,6 +84,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Paper(args) => commands::paper::run(&load_config(cli)?, args),
         Command::Rig(test) => commands::rig::run(&load_config(cli)?, test),
         Command::Report(args) => commands::report::run(&load_config(cli)?, args),
+        Command::Soak(args) => commands::soak::run(&load_config(cli)?, args),
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
         Command::Drive(args) => commands::drive::run(args),

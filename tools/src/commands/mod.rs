@@ -7,3 +7,4 @@ pub mod report;
 pub mod rig;
 pub mod run;
 pub mod sim;
+pub mod soak;

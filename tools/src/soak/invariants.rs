@@ -118,10 +118,29 @@ pub struct Expected {
     pub lost_frames: u64,
 }
 
+/// What the link does with the faults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct LinkEnv {
+    /// The bridge's DRIVER_TORQUE timeout (link-lost).
+    pub link_timeout: Duration,
+    /// Unknown ids never reach the bridge (SocketCAN: the kernel filter drops them).
+    pub unknown_filtered: bool,
+}
+
+impl Default for LinkEnv {
+    fn default() -> Self {
+        Self {
+            link_timeout: Duration::from_millis(50),
+            unknown_filtered: false,
+        }
+    }
+}
+
 /// The PLANT_DIAG deltas one fault must cause.
-pub fn expected_delta(kind: &FaultKind, link_timeout: Duration) -> [u64; 7] {
+pub fn expected_delta(kind: &FaultKind, env: &LinkEnv) -> [u64; 7] {
     match *kind {
-        FaultKind::Cut(d) => [u64::from(d > link_timeout), 0, 0, 0, 0, 0, 0],
+        FaultKind::Cut(d) => [u64::from(d > env.link_timeout), 0, 0, 0, 0, 0, 0],
+        FaultKind::Unknown(_) if env.unknown_filtered => [0; 7],
         // The corrupted frames consumed counter values: one jump after the burst.
         FaultKind::Crc(n) => [0, n.into(), 1, 0, 0, 0, n.into()],
         FaultKind::Counter(_) => [0, 0, 1, 0, 0, 0, 0],
@@ -142,10 +161,10 @@ pub fn expected_lost(kind: &FaultKind) -> u64 {
 }
 
 /// Sums [`expected_delta`] and the injections over a schedule.
-pub fn expected(s: &FaultSchedule, link_timeout: Duration) -> Expected {
+pub fn expected(s: &FaultSchedule, env: &LinkEnv) -> Expected {
     let mut e = Expected::default();
     for ev in &s.events {
-        let d = expected_delta(&ev.kind, link_timeout);
+        let d = expected_delta(&ev.kind, env);
         for (a, b) in e.diag.iter_mut().zip(d) {
             *a += b;
         }
@@ -176,8 +195,9 @@ pub fn diag_delta(before: &[u8; 7], after: &[u8; 7]) -> [u64; 7] {
 
 /// The PLANT_STATUS bits (PS_CanFaults, PS_PlantFaults) a fault must raise; `None`: a stress
 /// the plant must ride through without a fault (CPU load).
-pub fn detection_bits(kind: &FaultKind) -> Option<(u16, u16)> {
+pub fn detection_bits(kind: &FaultKind, env: &LinkEnv) -> Option<(u16, u16)> {
     match kind {
+        FaultKind::Unknown(_) if env.unknown_filtered => None,
         FaultKind::Cut(_) => Some((can_fault::LINK_LOST, 0)),
         FaultKind::Crc(_) => Some((can_fault::CRC_ERROR, 0)),
         FaultKind::Counter(_) => Some((can_fault::COUNTER_ERROR, 0)),
@@ -202,31 +222,25 @@ pub struct Comparison {
     pub ref_pp: f64,
 }
 
-/// Compares each sample at `t` in `window` with the sample nearest `t - k period` inside
-/// `reference` (within half a millisecond). `swa` is sorted by time.
-pub fn compare_periodic(
+/// Pairs each sample at `t` in `window` with the sample nearest `t - k period` inside
+/// `reference` (within half a millisecond): (t, value, reference value). `swa` is sorted by
+/// time.
+pub fn reference_pairs(
     swa: &[(u64, f64)],
     window: (u64, u64),
     reference: (u64, u64),
     period_ns: u64,
-) -> Comparison {
+) -> Vec<(u64, f64, f64)> {
     let (r0, r1) = reference;
     let refs: &[(u64, f64)] = {
         let a = swa.partition_point(|s| s.0 < r0);
         let b = swa.partition_point(|s| s.0 <= r1);
         &swa[a..b]
     };
-    let mut c = Comparison::default();
+    let mut out = Vec::new();
     if refs.is_empty() || period_ns == 0 {
-        return c;
+        return out;
     }
-    let (lo, hi) = refs
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
-            (lo.min(s.1), hi.max(s.1))
-        });
-    c.ref_pp = hi - lo;
-    let mut sum2 = 0.0;
     for &(t, v) in swa.iter().filter(|s| s.0 >= window.0 && s.0 <= window.1) {
         if t < r1 {
             continue;
@@ -248,11 +262,38 @@ pub fn compare_periodic(
         if ts.abs_diff(tr) > 500_000 {
             continue;
         }
+        out.push((t, v, vr));
+    }
+    out
+}
+
+/// [`reference_pairs`] summarised: RMS and largest difference, and the reference's
+/// peak-to-peak.
+pub fn compare_periodic(
+    swa: &[(u64, f64)],
+    window: (u64, u64),
+    reference: (u64, u64),
+    period_ns: u64,
+) -> Comparison {
+    let mut c = Comparison::default();
+    let (r0, r1) = reference;
+    let (lo, hi) = swa
+        .iter()
+        .filter(|s| s.0 >= r0 && s.0 <= r1)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+            (lo.min(s.1), hi.max(s.1))
+        });
+    if lo.is_finite() {
+        c.ref_pp = hi - lo;
+    }
+    let pairs = reference_pairs(swa, window, reference, period_ns);
+    let mut sum2 = 0.0;
+    for (_, v, vr) in &pairs {
         let d = (v - vr).abs();
         sum2 += d * d;
         c.max = c.max.max(d);
-        c.samples += 1;
     }
+    c.samples = pairs.len();
     if c.samples > 0 {
         c.rms = (sum2 / c.samples as f64).sqrt();
     }
@@ -291,6 +332,10 @@ pub struct EventResult {
     pub cleared: bool,
     /// PLANT_STATUS frames in the cleared window.
     pub status_samples: usize,
+    /// OR of PS_CanFaults / PS_PlantFaults and the PS_Mode values seen in the cleared window.
+    pub residual_can_faults: u16,
+    pub residual_plant_faults: u16,
+    pub residual_modes: Vec<u8>,
     /// SWA against the reference period.
     pub rms_deg: f64,
     pub max_deg: f64,
@@ -329,12 +374,12 @@ pub fn judge_event(
     d: &EventData<'_>,
     t: &Timing,
     tol: &Tolerance,
-    link_timeout: Duration,
+    env: &LinkEnv,
     run_mode: u8,
 ) -> EventResult {
     let w = d.event.windows(t);
     let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
-    let (detected, detect_ms) = match detection_bits(&d.event.kind) {
+    let (detected, detect_ms) = match detection_bits(&d.event.kind, env) {
         None => (None, None),
         Some((cb, pb)) => {
             let hit = d.status.iter().find(|s| {
@@ -354,6 +399,9 @@ pub fn judge_event(
         .iter()
         .filter(|s| s.t_ns >= clear_from && s.t_ns <= abs(w.check_end))
         .collect();
+    let mut residual_modes: Vec<u8> = clear.iter().map(|s| s.mode).collect();
+    residual_modes.sort_unstable();
+    residual_modes.dedup();
     let cleared = !clear.is_empty()
         && clear
             .iter()
@@ -367,7 +415,7 @@ pub fn judge_event(
     let tol_rad = tol.rel * c.ref_pp + tol.abs_rad;
     let want = (w.check_end - w.check_start).as_secs_f64() * 1000.0 * 0.8;
     let within = c.samples as f64 >= want && c.rms <= tol_rad;
-    let expected = expected_delta(&d.event.kind, link_timeout);
+    let expected = expected_delta(&d.event.kind, env);
     let (counts_ok, delta) = match (d.diag_before, d.diag_after) {
         (Some(b), Some(a)) => {
             let delta = diag_delta(&b.counters, &a.counters);
@@ -383,6 +431,9 @@ pub fn judge_event(
         detect_ms,
         cleared,
         status_samples: clear.len(),
+        residual_can_faults: clear.iter().fold(0, |a, s| a | s.can_faults),
+        residual_plant_faults: clear.iter().fold(0, |a, s| a | s.plant_faults),
+        residual_modes,
         rms_deg: c.rms.to_degrees(),
         max_deg: c.max.to_degrees(),
         tol_deg: tol_rad.to_degrees(),
@@ -439,6 +490,10 @@ pub struct RunFacts {
     pub events: Vec<EventResult>,
     /// (t s, VmRSS KiB).
     pub rss: Vec<(f64, u64)>,
+    /// RSS growth is measured from the first sample at or after this time: the end of the
+    /// warm-up, or later once the soak's own first-time allocations (the first fault's
+    /// judgement) are done.
+    pub rss_from_s: f64,
     pub rss_tolerance_kib: u64,
     pub allocator_installed: bool,
     /// Allocations on the marked RT threads after warm-up (EPAS, chassis).
@@ -562,7 +617,7 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         });
     v.push(inv(
         "every injected fault detected",
-        missed.is_empty() && det.len() == f.events.iter().filter(|r| r.kind != "load").count(),
+        missed.is_empty(),
         format!(
             "{}/{} shown in PLANT_STATUS{}{}",
             det.len() - missed.len(),
@@ -584,8 +639,20 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         .filter(|r| !r.recovered)
         .map(|r| {
             format!(
-                "{} (cleared {}, SWA rms {:.2} deg vs {:.2}, {} samples)",
-                r.spec, r.cleared, r.rms_deg, r.tol_deg, r.samples
+                "{} (cleared {}{}, SWA rms {:.2} deg vs {:.2}, {} samples)",
+                r.spec,
+                r.cleared,
+                if r.cleared {
+                    String::new()
+                } else {
+                    format!(
+                        ": can {:#06x} plant {:#06x} modes {:?}",
+                        r.residual_can_faults, r.residual_plant_faults, r.residual_modes
+                    )
+                },
+                r.rms_deg,
+                r.tol_deg,
+                r.samples
             )
         })
         .collect();
@@ -641,7 +708,7 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         ),
     ));
 
-    let after: Vec<&(f64, u64)> = f.rss.iter().filter(|s| s.0 >= f.warmup_s).collect();
+    let after: Vec<&(f64, u64)> = f.rss.iter().filter(|s| s.0 >= f.rss_from_s).collect();
     v.push(match (after.first(), after.iter().map(|s| s.1).max()) {
         (Some(first), Some(max)) if after.len() >= 2 => {
             let growth = max.saturating_sub(first.1);
@@ -834,7 +901,7 @@ mod tests {
             },
             &Timing::default(),
             &Tolerance::default(),
-            Duration::from_millis(50),
+            &LinkEnv::default(),
             1,
         )
     }
@@ -947,7 +1014,7 @@ mod tests {
     #[test]
     fn soak_expected_counts_and_diag_wrap() {
         let s = FaultSchedule::parse("cut100ms@5s,cut30ms@10s,crcx5@15s,dlcx3@20s,counterx4@25s,unknownx20@30s,rangex3@35s,chassis@40s,load@45s").unwrap();
-        let e = expected(&s, Duration::from_millis(50));
+        let e = expected(&s, &LinkEnv::default());
         assert_eq!(e.diag, [1, 5, 3, 3, 20, 3, 28]);
         assert_eq!(e.lost_frames, 5 + 3 + 4);
         assert_eq!(e.injected.cuts, 2);
@@ -960,9 +1027,11 @@ mod tests {
 
     fn good_facts() -> (RunFacts, Expected) {
         let s = FaultSchedule::parse("crcx5@10s").unwrap();
-        let e = expected(&s, Duration::from_millis(50));
-        let mut out = OutputCheck::default();
-        out.frames = [1000, 1000, 100, 10];
+        let e = expected(&s, &LinkEnv::default());
+        let out = OutputCheck {
+            frames: [1000, 1000, 100, 10],
+            ..Default::default()
+        };
         let f = RunFacts {
             duration_s: 20.0,
             warmup_s: 5.0,
@@ -995,6 +1064,9 @@ mod tests {
                 detect_ms: Some(3.0),
                 cleared: true,
                 status_samples: 100,
+                residual_can_faults: 0,
+                residual_plant_faults: 0,
+                residual_modes: vec![1],
                 rms_deg: 0.1,
                 max_deg: 0.2,
                 tol_deg: 1.0,
@@ -1007,6 +1079,7 @@ mod tests {
                 diag_expected: [0, 5, 1, 0, 0, 0, 5],
             }],
             rss: vec![(1.0, 30_000), (6.0, 40_000), (10.0, 40_100), (19.0, 40_050)],
+            rss_from_s: 5.0,
             rss_tolerance_kib: 2048,
             allocator_installed: true,
             rt_allocations: 0,

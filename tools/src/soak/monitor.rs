@@ -33,10 +33,6 @@ impl<T: Copy + Default> Ring<T> {
         self.next = (self.next + 1) % cap;
         self.len = (self.len + 1).min(cap);
     }
-    /// Elements held.
-    pub fn len(&self) -> usize {
-        self.len
-    }
     /// Oldest to newest.
     pub fn iter(&self) -> impl Iterator<Item = &T> {
         let cap = self.buf.len();
@@ -145,6 +141,8 @@ pub struct WireCounts {
     pub gaps_over_timeout: u64,
     /// Largest gap between valid DRIVER_TORQUE frames after the first, ns.
     pub max_gap_ns: u64,
+    /// (start, length) ns of the first gaps longer than the link timeout.
+    pub long_gaps: [(u64, u64); 8],
     /// Other inbound frames (VEHICLE_SPEED, ADAS_REQUEST).
     pub other_inbound: u64,
 }
@@ -356,6 +354,13 @@ impl Monitor {
                 let gap = t_ns.saturating_sub(p);
                 self.wire.max_gap_ns = self.wire.max_gap_ns.max(gap);
                 if gap > self.link_timeout_ns {
+                    if let Some(g) = self
+                        .wire
+                        .long_gaps
+                        .get_mut(self.wire.gaps_over_timeout as usize)
+                    {
+                        *g = (p, gap);
+                    }
                     self.wire.gaps_over_timeout += 1;
                     self.last_in_counter = None;
                 }
@@ -411,15 +416,29 @@ impl Monitor {
 
 /// A transport that shows every frame to a [`Monitor`] (sent: `on_input`, received:
 /// `on_output`) and otherwise passes through.
-pub struct Tap<T> {
-    inner: T,
+pub struct Tap<T: Send + 'static> {
+    inner: Option<T>,
     mon: Arc<Mutex<Monitor>>,
+    keep: Option<Arc<Mutex<Vec<T>>>>,
 }
 
-impl<T> Tap<T> {
+impl<T: Send + 'static> Tap<T> {
     /// Wraps `inner`.
     pub fn new(inner: T, mon: Arc<Mutex<Monitor>>) -> Self {
-        Self { inner, mon }
+        Self {
+            inner: Some(inner),
+            mon,
+            keep: None,
+        }
+    }
+    /// When the tap is dropped, its transport goes into `keep` instead of being closed (so
+    /// the other end does not see a closed link while it is still running).
+    pub fn keep_alive_in(mut self, keep: Arc<Mutex<Vec<T>>>) -> Self {
+        self.keep = Some(keep);
+        self
+    }
+    fn port(&mut self) -> &mut T {
+        self.inner.as_mut().expect("present until drop")
     }
     fn seen(&self, r: &Result<Option<RxFrame>, TransportError>) {
         if let Ok(Some(rx)) = r {
@@ -430,9 +449,19 @@ impl<T> Tap<T> {
     }
 }
 
-impl<T: Transport> Transport for Tap<T> {
+impl<T: Send + 'static> Drop for Tap<T> {
+    fn drop(&mut self) {
+        if let (Some(k), Some(p)) = (&self.keep, self.inner.take()) {
+            if let Ok(mut k) = k.lock() {
+                k.push(p);
+            }
+        }
+    }
+}
+
+impl<T: Transport + Send + 'static> Transport for Tap<T> {
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        let r = self.inner.send(frame);
+        let r = self.port().send(frame);
         if r.is_ok() {
             if let Ok(mut m) = self.mon.lock() {
                 m.on_input(io_can::monotonic_ns(), frame);
@@ -441,12 +470,12 @@ impl<T: Transport> Transport for Tap<T> {
         r
     }
     fn try_recv(&mut self) -> Result<Option<RxFrame>, TransportError> {
-        let r = self.inner.try_recv();
+        let r = self.port().try_recv();
         self.seen(&r);
         r
     }
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<RxFrame>, TransportError> {
-        let r = self.inner.recv_timeout(timeout);
+        let r = self.port().recv_timeout(timeout);
         self.seen(&r);
         r
     }
@@ -472,7 +501,7 @@ mod tests {
             r.push(v);
         }
         assert_eq!(r.iter().copied().collect::<Vec<_>>(), vec![3, 4, 5]);
-        assert_eq!(r.len(), 3);
+        assert_eq!(r.iter().count(), 3);
     }
 
     /// Frames from the real bridge pass; a corrupted one, a lost one and an out-of-range

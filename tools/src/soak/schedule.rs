@@ -59,9 +59,9 @@ pub enum FaultKind {
 
 fn fmt_duration(d: Duration) -> String {
     let ms = d.as_millis();
-    if ms % 1000 == 0 {
+    if ms.is_multiple_of(1000) {
         format!("{}s", ms / 1000)
-    } else if d.subsec_nanos() % 1_000_000 == 0 {
+    } else if d.subsec_nanos().is_multiple_of(1_000_000) {
         format!("{ms}ms")
     } else {
         format!("{}s", d.as_secs_f64())
@@ -130,8 +130,8 @@ impl FaultKind {
             FaultKind::Unknown(DEFAULT_UNKNOWN),
             FaultKind::Range(DEFAULT_RANGE),
             FaultKind::Cut(Duration::from_secs(1)),
-            FaultKind::Chassis(Duration::from_millis(500)),
             FaultKind::Load(Duration::from_secs(2)),
+            FaultKind::Chassis(Duration::from_millis(500)),
         ]
     }
 }
@@ -166,7 +166,10 @@ impl Default for Timing {
     fn default() -> Self {
         Self {
             period: Duration::from_secs(2),
-            settle: Duration::from_secs(2),
+            // The steering's friction keeps a memory of a disturbance (stick at the sine's
+            // turning points) that decays over a couple of periods: 3 s after a 1 s torque cut
+            // the SWA is back within ~1 deg RMS of the undisturbed run.
+            settle: Duration::from_secs(3),
             margin: Duration::from_millis(100),
             warmup: Duration::from_secs(5),
             detect_after: Duration::from_millis(500),
@@ -261,7 +264,7 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 fn secs(v: f64, s: &str) -> Result<Duration, String> {
-    if !v.is_finite() || v < 0.0 || v > 1e9 {
+    if !v.is_finite() || !(0.0..=1e9).contains(&v) {
         return Err(format!("duration `{s}` out of range"));
     }
     Ok(Duration::from_secs_f64(v))
@@ -557,7 +560,7 @@ mod tests {
         // Second cut's reference period overlaps the first cut's settle time.
         let s = FaultSchedule::parse("cut1s@10s,crc@14s").unwrap();
         assert!(s.check(d, &t).unwrap_err().contains("too soon"));
-        assert!(FaultSchedule::parse("cut1s@10s,crc@15.2s")
+        assert!(FaultSchedule::parse("cut1s@10s,crc@16.2s")
             .unwrap()
             .check(d, &t)
             .is_ok());
@@ -581,8 +584,8 @@ mod tests {
         };
         let w = e.windows(&t);
         assert_eq!(w.end, ms(11_000));
-        assert_eq!(w.check_start, ms(13_000));
-        assert_eq!(w.check_end, ms(15_000));
+        assert_eq!(w.check_start, ms(14_000));
+        assert_eq!(w.check_end, ms(16_000));
         assert_eq!((w.ref_start, w.ref_end), (ms(7_900), ms(9_900)));
         // A benign fault is checked from its start.
         let e = FaultEvent {

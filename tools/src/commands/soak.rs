@@ -1,0 +1,134 @@
+//! `steerplant soak`: HIL-style soak with fault injection (see [`crate::soak`]).
+
+use crate::soak::invariants::Tolerance;
+use crate::soak::run::{self, SoakOptions};
+use crate::soak::schedule::{parse_duration, FaultSchedule, Timing};
+use anyhow::{anyhow, bail, Result};
+use rt_core::config::PlantConfig;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+#[command(after_long_help = SPEC_HELP)]
+pub struct SoakArgs {
+    /// Length of the soak: `60s`, `30m`, `2h`, `1m30s` (a bare number is seconds).
+    #[arg(long, default_value = "60s")]
+    pub duration: String,
+    /// Fault schedule `KIND[ARG]@TIME,...` (see below); `default`: every kind once, spread over
+    /// the run; `none`: no faults.
+    #[arg(long, default_value = "default")]
+    pub faults: String,
+    /// Output directory: soak.json, the .hlog files, the report.
+    #[arg(long, default_value = "out/soak")]
+    pub out: PathBuf,
+    /// `loopback` (in-memory link, the default) or a SocketCAN interface (vcan0, can0).
+    #[arg(long, default_value = "loopback")]
+    pub can: String,
+    /// Status line period.
+    #[arg(long, default_value = "10s")]
+    pub status_every: String,
+    /// cyclictest after the soak (same interval, priority, core) for this long; 0 = skip.
+    /// Default: a tenth of the soak, 10 s to 5 min.
+    #[arg(long)]
+    pub baseline: Option<String>,
+    /// Period of the driver's sine torque (the recovery reference is the previous period).
+    #[arg(long, default_value = "2s")]
+    pub period: String,
+    /// Time the outputs have to come back after a fault ends.
+    #[arg(long, default_value = "3s")]
+    pub settle: String,
+    /// Time before the first fault.
+    #[arg(long, default_value = "5s")]
+    pub warmup: String,
+    /// Sine amplitude, Nm.
+    #[arg(long, default_value_t = 3.0)]
+    pub amplitude: f64,
+    /// Vehicle speed, km/h.
+    #[arg(long, default_value_t = 80.0)]
+    pub speed: f64,
+    /// Recovery tolerance: RMS SWA difference <= REL x the reference's peak-to-peak + ABS deg.
+    #[arg(long, default_value_t = 0.03)]
+    pub tolerance_rel: f64,
+    /// See --tolerance-rel, degrees.
+    #[arg(long, default_value_t = 0.5)]
+    pub tolerance_deg: f64,
+    /// Allowed VmRSS growth after the warm-up, KiB.
+    #[arg(long, default_value_t = 2048)]
+    pub rss_tolerance_kib: u64,
+}
+
+const SPEC_HELP: &str = "\
+Fault SPEC: comma-separated KIND[ARG]@TIME, TIME from the start of the soak.
+  cut<D>         DRIVER_TORQUE stream stopped for D (default 100ms): link-lost after 50 ms
+  crc[xN]        N consecutive DRIVER_TORQUE frames with a corrupted CRC (default 5)
+  counter[xK]    one alive-counter jump skipping K values (default 3, 1..=13)
+  dlc[xN]        N DRIVER_TORQUE frames one byte short (default 3)
+  unknown[xN]    a burst of N frames with id 0x7A0, not in the DBC (default 20)
+  range[xN]      N DRIVER_TORQUE frames at 30 Nm, outside the DBC's +-25 Nm (default 3)
+  chassis[<D>]   the chassis loop stopped and restarted after D (default 500ms)
+  load[<D>]      a busy thread pinned to the EPAS core for D (default 2s)
+Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
+  --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
+Each fault needs its active time + settle + one period + 0.1 s before the next one (the next
+fault's reference period must be clean); the default schedule spreads every kind once over
+--duration (at least about 55 s with the default 2 s period and 3 s settle).";
+
+fn dur(name: &str, s: &str) -> Result<std::time::Duration> {
+    parse_duration(s).map_err(|e| anyhow!("--{name}: {e}"))
+}
+
+pub fn run(config: &PlantConfig, args: &SoakArgs) -> Result<()> {
+    let duration = dur("duration", &args.duration)?;
+    let timing = Timing {
+        period: dur("period", &args.period)?,
+        settle: dur("settle", &args.settle)?,
+        warmup: dur("warmup", &args.warmup)?,
+        ..Timing::default()
+    };
+    if timing.period.as_millis() < 100 {
+        bail!("--period must be at least 100 ms");
+    }
+    let schedule = match args.faults.as_str() {
+        "default" => FaultSchedule::default_for(duration, &timing),
+        spec => FaultSchedule::parse(spec),
+    }
+    .map_err(|e| anyhow!("--faults: {e}"))?;
+    let baseline = match &args.baseline {
+        Some(s) => Some(dur("baseline", s)?).filter(|d| !d.is_zero()),
+        None => Some((duration / 10).clamp(
+            std::time::Duration::from_secs(10),
+            std::time::Duration::from_secs(300),
+        )),
+    };
+    let opts = SoakOptions {
+        duration,
+        schedule,
+        timing,
+        tolerance: Tolerance {
+            rel: args.tolerance_rel,
+            abs_rad: args.tolerance_deg.to_radians(),
+        },
+        out: args.out.clone(),
+        can: args.can.clone(),
+        status_every: dur("status-every", &args.status_every)?,
+        baseline,
+        rss_tolerance_kib: args.rss_tolerance_kib,
+        amplitude_nm: args.amplitude,
+        speed_kmh: args.speed,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let outcome = run::run(config, &opts)?;
+    if !outcome.pass {
+        let failed: Vec<&str> = outcome
+            .invariants
+            .iter()
+            .filter(|i| i.pass == Some(false))
+            .map(|i| i.name.as_str())
+            .collect();
+        bail!(
+            "soak FAILED: {} (see {})",
+            failed.join("; "),
+            outcome.json.display()
+        );
+    }
+    Ok(())
+}

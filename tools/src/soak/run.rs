@@ -1,0 +1,949 @@
+//! The soak's orchestration: the plant's RT loops (rt-core's `runtime::plant`, as library
+//! calls), the CAN link (`can_link`) and the simulator emulator (`DriveEmulator`, its transport
+//! wrapped in a [`Tap`] that shows every frame to the [`Monitor`]), the fault injections on
+//! their schedule, the per-fault judgement when each check window has passed, progress lines,
+//! and at the end the cyclictest baseline, `soak.json` and the report.
+//!
+//! # The reference for "back within tolerance of a fault-free run"
+//! The simulator drives a pure sine of period `timing.period` at constant speed, so the
+//! fault-free plant is periodic: the fault-free replay of any instant is the same instant one
+//! or more periods earlier. Each fault is judged against the clean period right before it
+//! (windows in [`super::schedule::Windows`]). This needs no model of the plant and holds
+//! whatever the coupling or parameters; its resolution is the run-to-run jitter of the steady
+//! state (measured below the default tolerance by a fault-free soak, see the tests).
+//!
+//! # Chassis kill and restart
+//! The chassis loop runs as a thread of this process; "kill" stops it at a period boundary
+//! (the EPAS then holds the tie-rod force and raises CHASSIS_STALE), "restart" spawns a new
+//! chassis loop that joins the EPAS's running step grid. Each incarnation has its own
+//! reporter writing into `DIR/.chassis-N/`; the interval logs are merged into
+//! `DIR/chassis.<metric>.hlog` at the end.
+
+use super::invariants::{
+    self, BaselineFacts, BridgeCounts, EventData, EventResult, InjectedCounts, LinkEnv, LoopFacts,
+    RunFacts, Tolerance,
+};
+use super::monitor::{Monitor, Tap};
+use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing, RANGE_RAW, UNKNOWN_ID};
+use crate::can_link::{self, CanOptions, DriveConfig, DriveEmulator, TorqueSource, LOOPBACK};
+use crate::report::{self, hlog, Budgets};
+use anyhow::{anyhow, bail, Context, Result};
+use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
+use hdrhistogram::serialization::V2DeflateSerializer;
+use hdrhistogram::Histogram;
+use io_can::{RxFilter, SocketCanTransport};
+use rt_core::config::PlantConfig;
+use rt_core::runtime::baseline::{run_cyclictest, CyclictestSpec};
+use rt_core::runtime::plant::{
+    spawn_chassis, spawn_epas, ChassisCounters, ChassisStart, DriverMode, PlantSetup,
+};
+use rt_core::runtime::reporter::{spawn_reporter, LoopReport, Reporter, ReporterConfig};
+use rt_core::runtime::stats::new_histogram;
+use rt_core::runtime::timer::monotonic_now_ns;
+use rt_core::runtime::{
+    alloc, signal, spawn_rt, LoopCounters, LoopHandle, LoopSummary, Percentiles, PlatformFacts,
+    RtSpec, RtThread,
+};
+use rt_core::scenario::Scenario;
+use serde_json::{json, Value};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+/// How a soak runs.
+#[derive(Debug, Clone)]
+pub struct SoakOptions {
+    /// Length of the run.
+    pub duration: Duration,
+    /// The faults.
+    pub schedule: FaultSchedule,
+    /// Windows of the recovery check.
+    pub timing: Timing,
+    /// How close the SWA must come back.
+    pub tolerance: Tolerance,
+    /// Output directory (soak.json, hlogs, report).
+    pub out: PathBuf,
+    /// `loopback` or a SocketCAN interface.
+    pub can: String,
+    /// Period of the status line.
+    pub status_every: Duration,
+    /// cyclictest after the soak for this long (`None`: not run).
+    pub baseline: Option<Duration>,
+    /// Allowed VmRSS growth after the warm-up, KiB.
+    pub rss_tolerance_kib: u64,
+    /// Amplitude of the driver's sine torque, Nm.
+    pub amplitude_nm: f64,
+    /// Vehicle speed, km/h.
+    pub speed_kmh: f64,
+    /// The command line, for the logs' comments.
+    pub command: String,
+}
+
+/// What a soak produced.
+#[derive(Debug, Clone)]
+pub struct SoakOutcome {
+    pub invariants: Vec<invariants::Invariant>,
+    pub pass: bool,
+    pub json: PathBuf,
+}
+
+/// VmRSS of this process, KiB.
+pub fn vm_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let l = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    l.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// A pure sine of `period` and `amplitude` at `speed_kmh`, sampled every ms (the emulator
+/// interpolates linearly and repeats it).
+pub fn sine_source(period: Duration, amplitude: f64, speed_kmh: f64) -> TorqueSource {
+    let n = period.as_millis().max(2) as usize;
+    let p = period.as_secs_f64();
+    let points = (0..=n)
+        .map(|k| {
+            let t = k as f64 * 1e-3;
+            let t = t.min(p);
+            (
+                t,
+                amplitude * (2.0 * std::f64::consts::PI * t / p).sin(),
+                speed_kmh,
+            )
+        })
+        .collect();
+    TorqueSource::Csv {
+        name: format!("soak sine {amplitude} Nm, {p} s, {speed_kmh} km/h"),
+        points,
+    }
+}
+
+/// A busy thread pinned to a core, parked until asked to spin for a while (spawned at the
+/// start so that its stack is not a new allocation after the warm-up).
+struct LoadWorker {
+    tx: Option<Sender<Duration>>,
+    thread: Option<RtThread<u64>>,
+}
+
+impl LoadWorker {
+    fn spawn(core: usize) -> Result<Self> {
+        let (tx, rx) = channel::<Duration>();
+        let mut spec = RtSpec::new("soak-load", Some(core), None);
+        spec.lock_memory = false;
+        spec.prefault_stack_bytes = 0;
+        spec.stack_size = 256 * 1024;
+        let thread = spawn_rt(spec, move |_status| {
+            let mut spun = 0u64;
+            while let Ok(d) = rx.recv() {
+                let until = Instant::now() + d;
+                let mut x = 0u64;
+                while Instant::now() < until {
+                    for _ in 0..1000 {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                }
+                spun += d.as_millis() as u64;
+            }
+            spun
+        })?;
+        Ok(Self {
+            tx: Some(tx),
+            thread: Some(thread),
+        })
+    }
+    fn load(&self, d: Duration) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.send(d);
+        }
+    }
+    fn finish(mut self) -> u64 {
+        drop(self.tx.take());
+        self.thread.take().map_or(0, |t| t.join())
+    }
+}
+
+/// One chassis incarnation.
+struct ChassisRun {
+    handle: LoopHandle,
+    counters: Arc<ChassisCounters>,
+    reporter: Reporter,
+}
+
+/// What the stopped chassis incarnations measured (histograms preallocated before the
+/// warm-up and summed into, so a restart leaves no new allocation behind).
+struct ChassisTotals {
+    counters: LoopCounters,
+    compute: Histogram<u64>,
+    wakeup: Histogram<u64>,
+    rt_allocations: u64,
+    lost_steps: u64,
+    stopped: u32,
+}
+
+impl ChassisTotals {
+    fn new() -> Self {
+        Self {
+            counters: LoopCounters::default(),
+            compute: new_histogram(),
+            wakeup: new_histogram(),
+            rt_allocations: 0,
+            lost_steps: 0,
+            stopped: 0,
+        }
+    }
+    fn add(&mut self, summary: &LoopSummary, report: &LoopReport, lost_steps: u64) -> Result<()> {
+        add_counters(&mut self.counters, &summary.counters);
+        self.compute
+            .add(&report.compute)
+            .map_err(|e| anyhow!("{e:?}"))?;
+        self.wakeup
+            .add(&report.wakeup)
+            .map_err(|e| anyhow!("{e:?}"))?;
+        self.rt_allocations += summary.rt_allocations;
+        self.lost_steps += lost_steps;
+        self.stopped += 1;
+        Ok(())
+    }
+}
+
+fn start_chassis(
+    setup: &PlantSetup,
+    start: ChassisStart,
+    dir: &Path,
+    comment: &str,
+) -> Result<ChassisRun> {
+    let spec = setup.config.runtime.chassis_loop_spec();
+    let (handle, rx, counters) =
+        spawn_chassis(setup, spec, start).context("starting the chassis loop")?;
+    let reporter = spawn_reporter(
+        ReporterConfig {
+            out_dir: Some(dir.to_path_buf()),
+            comment: comment.to_string(),
+            ..ReporterConfig::default()
+        },
+        vec![("chassis".into(), rx)],
+    )?;
+    Ok(ChassisRun {
+        handle,
+        counters,
+        reporter,
+    })
+}
+
+impl ChassisRun {
+    fn stop(self, into: &mut ChassisTotals) -> Result<()> {
+        self.handle.request_stop();
+        let summary = self.handle.join().map_err(|e| anyhow!(e))?;
+        let reports = self.reporter.finish()?;
+        let report = reports
+            .first()
+            .ok_or_else(|| anyhow!("no chassis report"))?;
+        into.add(&summary, report, self.counters.snapshot().lost_steps)
+    }
+}
+
+/// Concatenates interval logs of the same metric (time-shifted by their StartTime) into one.
+pub fn merge_hlogs(parts: &[PathBuf], out: &Path, comment: &str) -> Result<()> {
+    let mut series = Vec::new();
+    for p in parts.iter().filter(|p| p.is_file()) {
+        match hlog::read("x", "y", p) {
+            Ok(s) => series.push(s),
+            Err(e) => eprintln!("soak: skipping {}: {e:#}", p.display()),
+        }
+    }
+    let Some(first) = series.first() else {
+        return Ok(());
+    };
+    let t0 = first.start_time_s.unwrap_or(0.0);
+    let base = SystemTime::UNIX_EPOCH + Duration::from_secs_f64(t0.max(0.0));
+    let mut f =
+        std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut ser = V2DeflateSerializer::new();
+    let mut b = IntervalLogWriterBuilder::new();
+    b.add_comment(comment)
+        .add_comment(&format!(
+            "merged from {} chassis incarnations, values in nanoseconds",
+            series.len()
+        ))
+        .with_start_time(base)
+        .with_base_time(base)
+        .with_max_value_divisor(1e6);
+    let mut w = b.begin_log_with(&mut f, &mut ser)?;
+    for s in &series {
+        let off = s.start_time_s.unwrap_or(t0) - t0;
+        for iv in &s.intervals {
+            w.write_histogram(
+                &iv.hist,
+                Duration::from_secs_f64((iv.start_s + off).max(0.0)),
+                Duration::from_secs_f64(iv.duration_s.max(0.0)),
+                None,
+            )
+            .map_err(|e| anyhow!("writing {}: {e:?}", out.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// `DIR/faults/NN-kind.csv` and `.svg`: the SWA around a fault beside its reference (the same
+/// phase of the clean period before it).
+fn write_event_files(
+    dir: &Path,
+    index: usize,
+    ev: &FaultEvent,
+    t: &Timing,
+    t0: u64,
+    swa: &[(u64, f64)],
+) -> Result<()> {
+    let d = dir.join("faults");
+    std::fs::create_dir_all(&d)?;
+    let w = ev.windows(t);
+    let abs = |x: Duration| t0 + x.as_nanos() as u64;
+    let pairs = invariants::reference_pairs(
+        swa,
+        (abs(w.ref_end), abs(w.check_end)),
+        (abs(w.ref_start), abs(w.ref_end)),
+        t.period.as_nanos() as u64,
+    );
+    let name = format!("{:02}-{}", index + 1, ev.kind.name());
+    let ts = |x: u64| (x - t0) as f64 * 1e-9;
+    let mut csv = String::from("t_s,swa_deg,reference_deg\n");
+    for (x, v, r) in &pairs {
+        csv.push_str(&format!(
+            "{:.4},{:.3},{:.3}\n",
+            ts(*x),
+            v.to_degrees(),
+            r.to_degrees()
+        ));
+    }
+    std::fs::write(d.join(format!("{name}.csv")), csv)?;
+    let mut chart = crate::plot::Chart::new(
+        &format!(
+            "{} at {:.2} s: SWA vs the period before (fault {:.2}-{:.2} s, checked {:.2}-{:.2} s)",
+            ev.kind,
+            ev.at.as_secs_f64(),
+            w.start.as_secs_f64(),
+            w.end.as_secs_f64(),
+            w.check_start.as_secs_f64(),
+            w.check_end.as_secs_f64()
+        ),
+        "time since the soak's start (s)",
+        "SWA (deg)",
+    );
+    chart = chart
+        .with(crate::plot::Series::new(
+            "SWA",
+            pairs.iter().map(|p| (ts(p.0), p.1.to_degrees())).collect(),
+        ))
+        .with(crate::plot::Series::new(
+            "reference",
+            pairs.iter().map(|p| (ts(p.0), p.2.to_degrees())).collect(),
+        ))
+        .with(crate::plot::Series::new(
+            "difference",
+            pairs
+                .iter()
+                .map(|p| (ts(p.0), (p.1 - p.2).to_degrees()))
+                .collect(),
+        ));
+    std::fs::write(d.join(format!("{name}.svg")), chart.to_svg())?;
+    Ok(())
+}
+
+fn pct_json(p: &Percentiles) -> Value {
+    json!({"p50": p.p50, "p90": p.p90, "p99": p.p99, "p999": p.p999, "max": p.max,
+           "count": p.count, "mean": p.mean})
+}
+
+fn add_counters(a: &mut LoopCounters, b: &LoopCounters) {
+    a.ticks += b.ticks;
+    a.overruns += b.overruns;
+    a.skipped += b.skipped;
+    a.compute_overruns += b.compute_overruns;
+    a.budget_misses += b.budget_misses;
+    a.delayed_handoffs += b.delayed_handoffs;
+}
+
+fn fmt_t(d: Duration) -> String {
+    format!("{:.1} s", d.as_secs_f64())
+}
+
+/// Runs the soak; see the module documentation.
+pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
+    let t = opts.timing;
+    opts.schedule
+        .check(opts.duration, &t)
+        .map_err(|e| anyhow!("fault schedule: {e}"))?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    signal::install_stop_handler().context("installing the SIGINT/SIGTERM handler")?;
+    let rt = &config.runtime;
+    let platform = PlatformFacts::detect();
+    let loopback = opts.can == LOOPBACK;
+    let env = LinkEnv {
+        link_timeout: io_can::BridgeConfig::default().link_timeout,
+        unknown_filtered: !loopback,
+    };
+    let comment = format!(
+        "{} on kernel {} (PREEMPT_RT {})",
+        opts.command, platform.kernel, platform.preempt_rt
+    );
+
+    // The plant's setup: bus driver (the CAN link writes the driver command), own bus prefix.
+    let mut setup = PlantSetup::new(
+        config.clone(),
+        Scenario::resolve("sine").map_err(|e| anyhow!("{e}"))?,
+    );
+    setup.driver = DriverMode::Bus;
+    setup.bus_prefix = format!("{}/soak{}", rt.bus_prefix, std::process::id());
+
+    // The monitor's history covers the longest reference-to-check span, with margin.
+    let span = opts
+        .schedule
+        .events
+        .iter()
+        .map(|e| {
+            let w = e.windows(&t);
+            w.check_end - w.ref_start
+        })
+        .max()
+        .unwrap_or(Duration::ZERO);
+    let db = can_link::load_dbc(None)?;
+    let mon = Arc::new(Mutex::new(Monitor::new(
+        &db,
+        span + Duration::from_secs(5),
+        env.link_timeout,
+    )?));
+    let load = LoadWorker::spawn(rt.epas_core)?;
+    let alloc_before = alloc::rt_allocations();
+
+    // CAN link first (it sends PLANT_STATUS INIT until the EPAS runs), then the loops.
+    let can_stop = Arc::new(AtomicBool::new(false));
+    let can_opts = CanOptions {
+        iface: Some(opts.can.clone()),
+        ..CanOptions::default()
+    };
+    let (link, sim_port): (_, Box<dyn io_can::Transport + Send>) = if loopback {
+        let (l, end) =
+            can_link::start_loopback(config, &setup.bus_prefix, &can_opts, can_stop.clone())?;
+        (l, Box::new(end))
+    } else {
+        let l = can_link::start(config, &setup.bus_prefix, &can_opts, can_stop.clone())?;
+        let port = SocketCanTransport::open(&opts.can, RxFilter::All)
+            .with_context(|| format!("opening {} for the simulator side", opts.can))?;
+        (l, Box::new(port))
+    };
+
+    let grid = monotonic_now_ns() + 200_000_000;
+    let mut espec = rt.epas_loop_spec();
+    espec.start_at_ns = Some(grid);
+    let epas_stop = espec.stop.clone();
+    let (epas, erx, epas_counters) = spawn_epas(&setup, espec, None)?;
+    let epas_rep = spawn_reporter(
+        ReporterConfig {
+            out_dir: Some(opts.out.clone()),
+            comment: comment.clone(),
+            ..ReporterConfig::default()
+        },
+        vec![("epas".into(), erx)],
+    )?;
+    let mut chassis_n = 1;
+    let chassis_dir = |n: u32| opts.out.join(format!(".chassis-{n}"));
+    let mut chassis = Some(start_chassis(
+        &setup,
+        ChassisStart::at_grid(grid),
+        &chassis_dir(chassis_n),
+        &comment,
+    )?);
+    let mut chassis_done = ChassisTotals::new();
+
+    // The simulator.
+    let mut dcfg = DriveConfig::new(sine_source(t.period, opts.amplitude_nm, opts.speed_kmh));
+    dcfg.repeat = true;
+    dcfg.duration = None;
+    dcfg.status_every = Duration::from_secs(3600);
+    // The simulator runs as an ideal one: SCHED_FIFO on the chassis core just above the
+    // chassis loop (below the CAN link), so its 1 kHz torque stream does not depend on the load of this machine.
+    // Its end of the link outlives it (kept in `keep`) so the link sees no closed transport.
+    let keep: Arc<Mutex<Vec<Box<dyn io_can::Transport + Send>>>> = Arc::default();
+    let mut emu = DriveEmulator::new(
+        &db,
+        Tap::new(sim_port, mon.clone()).keep_alive_in(keep.clone()),
+        dcfg,
+        &opts.can,
+    )?;
+    let faults = emu.faults();
+    let sim_stop = Arc::new(AtomicBool::new(false));
+    let sim_stop2 = sim_stop.clone();
+    let sim_spec = {
+        let mut s = RtSpec::new(
+            "can-sim",
+            Some(rt.chassis_core),
+            Some(
+                (rt.chassis_priority + 2)
+                    .min(rt.epas_priority.saturating_sub(1))
+                    .max(1),
+            ),
+        );
+        s.lock_memory = rt.lock_memory;
+        s
+    };
+    let sim = spawn_rt(sim_spec, move |_status| emu.run(&sim_stop2, &mut |_, _| {}))?;
+    let t0 = monotonic_now_ns();
+    let ns = |d: Duration| t0 + d.as_nanos() as u64;
+    println!(
+        "soak: {} on {} with {} faults ({}), output {}",
+        fmt_t(opts.duration),
+        opts.can,
+        opts.schedule.events.len(),
+        opts.schedule,
+        opts.out.display()
+    );
+
+    let mut injected: Vec<FaultEvent> = Vec::new();
+    let mut judged: Vec<EventResult> = Vec::new();
+    let mut next = 0usize;
+    let mut restart_at: Option<u64> = None;
+    let mut rss: Vec<(f64, u64)> = Vec::with_capacity(opts.duration.as_secs() as usize + 16);
+    let mut next_rss = t0;
+    let mut next_status = ns(opts.status_every);
+    let mut run_mode: Option<u8> = None;
+    let mut startup_diag = None;
+    let mut rss_from: Option<f64> = None;
+    let end = ns(opts.duration);
+    let mut interrupted = false;
+    let mut setup_error: Option<anyhow::Error> = None;
+    loop {
+        let now = monotonic_now_ns();
+        if now >= end {
+            break;
+        }
+        if signal::stop_requested() {
+            interrupted = true;
+            break;
+        }
+        if epas.is_finished() {
+            setup_error = Some(anyhow!("the EPAS loop ended early"));
+            break;
+        }
+        if run_mode.is_none() && now >= ns(t.warmup.saturating_sub(Duration::from_millis(200))) {
+            let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?;
+            run_mode = Some(m.last_status.mode);
+            startup_diag = m.diag_at(now);
+        }
+        // Inject.
+        if let Some(ev) = opts.schedule.events.get(next) {
+            if now >= ns(ev.at) {
+                let actual = FaultEvent {
+                    at: Duration::from_nanos(now - t0),
+                    kind: ev.kind,
+                };
+                match ev.kind {
+                    FaultKind::Cut(d) => faults.cut_torque(d),
+                    FaultKind::Crc(n) => faults.corrupt_crc(n),
+                    FaultKind::Counter(k) => faults.jump_counter(k),
+                    FaultKind::Dlc(n) => faults.wrong_dlc(n),
+                    FaultKind::Unknown(n) => faults.burst_unknown(n, UNKNOWN_ID),
+                    FaultKind::Range(n) => faults.out_of_range_torque(n, RANGE_RAW),
+                    FaultKind::Load(d) => load.load(d),
+                    FaultKind::Chassis(d) => {
+                        if let Some(c) = chassis.take() {
+                            c.stop(&mut chassis_done)?;
+                        }
+                        restart_at = Some(now + d.as_nanos() as u64);
+                    }
+                }
+                println!("soak: {} injected {}", fmt_t(actual.at), actual.kind);
+                injected.push(actual);
+                next += 1;
+            }
+        }
+        if let Some(r) = restart_at {
+            if now >= r {
+                chassis_n += 1;
+                let start = ChassisStart::join_grid(
+                    grid,
+                    rt.chassis_period_ns(),
+                    Duration::from_millis(100),
+                );
+                chassis = Some(start_chassis(
+                    &setup,
+                    start,
+                    &chassis_dir(chassis_n),
+                    &comment,
+                )?);
+                restart_at = None;
+                println!(
+                    "soak: {} chassis restarted (incarnation {chassis_n}, step {})",
+                    fmt_t(Duration::from_nanos(now - t0)),
+                    start.first_step
+                );
+            }
+        }
+        // Judge every fault whose check window has passed.
+        while judged.len() < injected.len() {
+            let ev = injected[judged.len()];
+            let w = ev.windows(&t);
+            if now < ns(w.check_end) + 150_000_000 {
+                break;
+            }
+            let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?;
+            let swa = m.swa_between(ns(w.ref_start), ns(w.check_end));
+            let status = m.status_between(ns(w.start), ns(w.check_end));
+            let data = EventData {
+                event: ev,
+                t0_ns: t0,
+                swa: &swa,
+                status: &status,
+                diag_before: m.diag_at(ns(w.start).saturating_sub(1)),
+                diag_after: m.diag_at(ns(w.check_end)),
+            };
+            if let Err(e) = write_event_files(&opts.out, judged.len(), &ev, &t, t0, &swa) {
+                eprintln!("soak: writing the plot of {}: {e:#}", ev.kind);
+            }
+            let r =
+                invariants::judge_event(&data, &t, &opts.tolerance, &env, run_mode.unwrap_or(0));
+            drop(m);
+            println!(
+                "soak: {} judged {}: detected {}, cleared {}, SWA rms {:.3} deg (tolerance {:.2}), \
+                 counts {}",
+                fmt_t(Duration::from_nanos(now - t0)),
+                r.spec,
+                match r.detected {
+                    Some(true) => format!("yes ({:.1} ms)", r.detect_ms.unwrap_or(0.0)),
+                    Some(false) => "NO".into(),
+                    None => "n/a".into(),
+                },
+                r.cleared,
+                r.rms_deg,
+                r.tol_deg,
+                match r.counts_ok {
+                    Some(true) => "exact",
+                    Some(false) => "WRONG",
+                    None => "no PLANT_DIAG",
+                }
+            );
+            judged.push(r);
+            rss_from.get_or_insert((now - t0) as f64 * 1e-9 + 0.5);
+        }
+        if now >= next_rss {
+            if let Some(k) = vm_rss_kib() {
+                rss.push(((now - t0) as f64 * 1e-9, k));
+            }
+            next_rss += 1_000_000_000;
+        }
+        if now >= next_status {
+            next_status += opts.status_every.as_nanos() as u64;
+            let live = epas_rep.live();
+            let e = live.iter().find(|l| l.name == "epas");
+            let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?;
+            let el = Duration::from_nanos(now - t0);
+            println!(
+                "soak {:>8} / {} ({} left) | EPAS wake-up p99 {:.1} us, compute p99 {:.1} us (last \
+                 interval), overruns {} | faults {}/{} injected, {} judged ({} failed) | SWA {:+.1} \
+                 deg, mode {}, faults {:#06x}/{:#06x} | RSS {:.1} MiB",
+                fmt_t(el),
+                fmt_t(opts.duration),
+                fmt_t(opts.duration.saturating_sub(el)),
+                e.map_or(0.0, |l| l.last_wakeup.p99 as f64 / 1e3),
+                e.map_or(0.0, |l| l.last_compute.p99 as f64 / 1e3),
+                e.map_or(0, |l| l.counters.overruns),
+                injected.len(),
+                opts.schedule.events.len(),
+                judged.len(),
+                judged.iter().filter(|r| !r.recovered || r.detected == Some(false) || r.counts_ok != Some(true)).count(),
+                m.last_swa.to_degrees(),
+                m.last_status.mode,
+                m.last_status.can_faults,
+                m.last_status.plant_faults,
+                rss.last().map_or(0.0, |r| r.1 as f64 / 1024.0)
+            );
+            let _ = std::io::stdout().flush();
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let elapsed = Duration::from_nanos(monotonic_now_ns() - t0);
+
+    // Stop: the simulator (its port stays open), at once the link (well before its 50 ms
+    // link-lost timeout), then the loops.
+    sim_stop.store(true, Ordering::Release);
+    let sim_summary = sim.join();
+    can_stop.store(true, Ordering::Release);
+    let link_report = link.join();
+    drop(keep);
+    epas_stop.store(true, Ordering::Release);
+    let epas_summary = epas.join().map_err(|e| anyhow!(e));
+    if let Some(c) = chassis.take() {
+        c.stop(&mut chassis_done)?;
+    }
+    let epas_reports = epas_rep.finish()?;
+    let rt_allocations = alloc::rt_allocations() - alloc_before;
+    let load_ms = load.finish();
+    if let Some(e) = setup_error {
+        return Err(e);
+    }
+    let sim_summary = sim_summary?;
+    let link_report = link_report?;
+    let epas_summary = epas_summary?;
+    let epas_report = epas_reports
+        .into_iter()
+        .find(|r| r.name == "epas")
+        .ok_or_else(|| anyhow!("no EPAS report"))?;
+
+    // Chassis: merge the incarnations.
+    let ch_counters = chassis_done.counters;
+    let ch_compute = &chassis_done.compute;
+    let ch_wakeup = &chassis_done.wakeup;
+    let ch_alloc = chassis_done.rt_allocations;
+    let ch_lost = chassis_done.lost_steps;
+    for m in ["wakeup", "compute", "period"] {
+        let parts: Vec<PathBuf> = (1..=chassis_n)
+            .map(|n| chassis_dir(n).join(format!("chassis.{m}.hlog")))
+            .collect();
+        merge_hlogs(
+            &parts,
+            &opts.out.join(format!("chassis.{m}.hlog")),
+            &comment,
+        )?;
+    }
+    link_report.write_files(&opts.out)?;
+
+    // The platform's floor, after the soak.
+    let baseline = match opts.baseline {
+        None => Err("not requested (--baseline 0)".to_string()),
+        Some(d) if interrupted => Err(format!(
+            "soak interrupted; {} s baseline skipped",
+            d.as_secs()
+        )),
+        Some(d) => {
+            let spec = CyclictestSpec::new(
+                rt.period_us,
+                rt.epas_priority,
+                rt.epas_core,
+                d.as_secs().max(1),
+            );
+            println!(
+                "soak: cyclictest for {} s (interval {} us, priority {}, core {}) ...",
+                spec.duration_s, spec.interval_us, spec.priority, spec.core
+            );
+            run_cyclictest(&spec).map_err(|e| e.to_string())
+        }
+    };
+
+    // Verdict.
+    let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?.clone();
+    let bridge_all = BridgeCounts::from(&link_report.bridge);
+    let bridge = match &startup_diag {
+        Some(d) => bridge_all.since(d),
+        None => bridge_all,
+    };
+    let inj = sim_summary.injected;
+    let expected = invariants::expected(
+        &FaultSchedule {
+            events: injected.clone(),
+        },
+        &env,
+    );
+    let epas_w = epas_report.wakeup_percentiles();
+    let epas_c = epas_report.compute_percentiles();
+    let ch_c = Percentiles::of(ch_compute);
+    let ch_w = Percentiles::of(ch_wakeup);
+    let loops = vec![
+        LoopFacts {
+            name: "epas".into(),
+            ticks: epas_summary.counters.ticks,
+            overruns: epas_summary.counters.overruns,
+            skipped: epas_summary.counters.skipped,
+            compute_overruns: epas_summary.counters.compute_overruns,
+            compute_p999_ns: epas_c.p999,
+            compute_budget_ns: rt.epas_compute_budget_us * 1000,
+            wakeup_p50_ns: epas_w.p50,
+            wakeup_p99_ns: epas_w.p99,
+            wakeup_max_ns: epas_w.max,
+        },
+        LoopFacts {
+            name: "chassis".into(),
+            ticks: ch_counters.ticks,
+            overruns: ch_counters.overruns,
+            skipped: ch_counters.skipped,
+            compute_overruns: ch_counters.compute_overruns,
+            compute_p999_ns: ch_c.p999,
+            compute_budget_ns: rt.chassis_compute_budget_us * 1000,
+            wakeup_p50_ns: ch_w.p50,
+            wakeup_p99_ns: ch_w.p99,
+            wakeup_max_ns: ch_w.max,
+        },
+    ];
+    let facts = RunFacts {
+        duration_s: elapsed.as_secs_f64(),
+        warmup_s: t.warmup.as_secs_f64(),
+        out: m.out,
+        wire: m.wire,
+        bridge,
+        injected: InjectedCounts {
+            crc: inj.crc,
+            counter_jumps: inj.counter_jumps,
+            dlc: inj.dlc,
+            unknown: inj.unknown,
+            range: inj.range,
+            cuts: inj.cuts,
+        },
+        sim_tx_errors: sim_summary.tx_errors,
+        link_rx_errors: link_report.rx_errors,
+        events: judged.clone(),
+        rss: rss.clone(),
+        rss_from_s: rss_from.unwrap_or(t.warmup.as_secs_f64()),
+        rss_tolerance_kib: opts.rss_tolerance_kib,
+        allocator_installed: alloc::is_installed(),
+        rt_allocations,
+        link_allocations: link_report.allocations,
+        loops: loops.clone(),
+        baseline: match &baseline {
+            Ok(b) => BaselineFacts::Measured {
+                p50_ns: b.p50_ns,
+                p99_ns: b.p99_ns,
+                max_ns: b.max_ns,
+            },
+            Err(e) => BaselineFacts::Missing(e.clone()),
+        },
+        wakeup_factor: rt.wakeup_vs_baseline_factor,
+    };
+    let mut invs = invariants::evaluate(&facts, &expected);
+    if judged.len() < opts.schedule.events.len() {
+        invs.push(invariants::Invariant {
+            name: "every scheduled fault injected and judged".into(),
+            pass: Some(false),
+            figure: format!(
+                "{} of {} injected, {} judged{}",
+                injected.len(),
+                opts.schedule.events.len(),
+                judged.len(),
+                if interrupted { " (interrupted)" } else { "" }
+            ),
+        });
+    }
+    let pass = invs.iter().all(|i| i.pass != Some(false));
+
+    let sched_fifo = epas_summary.status.sched_fifo;
+    let j = json!({
+        "verdict": if pass { "PASS" } else { "FAIL" },
+        "soak": {
+            "command": opts.command,
+            "duration_s": opts.duration.as_secs_f64(),
+            "elapsed_s": elapsed.as_secs_f64(),
+            "interrupted": interrupted,
+            "can": opts.can,
+            "faults": opts.schedule.to_string(),
+            "timing": {
+                "period_s": t.period.as_secs_f64(), "settle_s": t.settle.as_secs_f64(),
+                "margin_s": t.margin.as_secs_f64(), "warmup_s": t.warmup.as_secs_f64(),
+                "detect_after_s": t.detect_after.as_secs_f64(),
+            },
+            "tolerance": opts.tolerance,
+            "driver": {"amplitude_nm": opts.amplitude_nm, "period_s": t.period.as_secs_f64(),
+                       "speed_kmh": opts.speed_kmh},
+            "bus_prefix": setup.bus_prefix,
+            "chassis_incarnations": chassis_n,
+            "load_ms": load_ms,
+        },
+        "platform": {
+            "kernel": platform.kernel,
+            "kernel_version": platform.kernel_version,
+            "preempt_rt": platform.preempt_rt,
+            "sched_fifo": sched_fifo,
+            "sched_fifo_permitted": platform.sched_fifo,
+            "cpus": platform.cpus,
+        },
+        "epas": {
+            "ticks": epas_summary.counters.ticks,
+            "overruns": epas_summary.counters.overruns,
+            "skipped": epas_summary.counters.skipped,
+            "compute_overruns": epas_summary.counters.compute_overruns,
+            "budget_misses": epas_summary.counters.budget_misses,
+            "rt_allocations": epas_summary.rt_allocations,
+            "wakeup_ns": pct_json(&epas_w),
+            "compute_ns": pct_json(&epas_c),
+            "rt_status": epas_summary.status,
+            "plant": epas_counters.snapshot(),
+        },
+        "chassis": {
+            "ticks": ch_counters.ticks,
+            "overruns": ch_counters.overruns,
+            "skipped": ch_counters.skipped,
+            "compute_overruns": ch_counters.compute_overruns,
+            "budget_misses": ch_counters.budget_misses,
+            "rt_allocations": ch_alloc,
+            "lost_steps": ch_lost,
+            "incarnations": chassis_n,
+            "wakeup_ns": pct_json(&ch_w),
+            "compute_ns": pct_json(&ch_c),
+        },
+        "rt_allocations": rt_allocations,
+        "allocator_installed": alloc::is_installed(),
+        "can": {
+            "iface": link_report.iface,
+            "frames_in": link_report.frames_in,
+            "frames_out": link_report.frames_out,
+            "bridge": bridge_all,
+            "bridge_since_warmup": bridge,
+            "e2e_ns": pct_json(&link_report.e2e_percentiles),
+            "late_epas": link_report.late_epas,
+            "stale_outputs": link_report.stale_outputs,
+            "calibrations": link_report.calibrations,
+            "rx_errors": link_report.rx_errors,
+            "allocations": link_report.allocations,
+        },
+        "simulator": {
+            "ticks": sim_summary.ticks,
+            "skipped": sim_summary.skipped,
+            "sent": sim_summary.sent,
+            "tx_errors": sim_summary.tx_errors,
+            "rx_errors": sim_summary.rx_errors,
+        },
+        "monitor": {"outputs": m.out, "wire": m.wire, "first_bad": m.first_bad},
+        "expected": expected,
+        "faults": judged,
+        "invariants": invs,
+        "baseline": match &baseline {
+            Ok(b) => serde_json::to_value(b)?,
+            Err(e) => json!({"error": e}),
+        },
+        "rss_kib": rss,
+    });
+    let json_path = opts.out.join("soak.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&j)?)
+        .with_context(|| format!("writing {}", json_path.display()))?;
+
+    println!(
+        "soak: {} in {}",
+        if pass { "PASS" } else { "FAIL" },
+        fmt_t(elapsed)
+    );
+    for i in &invs {
+        println!(
+            "  {:<5} {}: {}",
+            match i.pass {
+                Some(true) => "PASS",
+                Some(false) => "FAIL",
+                None => "n/a",
+            },
+            i.name,
+            i.figure
+        );
+    }
+    match report::generate(&opts.out, &Budgets::from_runtime(rt)) {
+        Ok(r) => println!(
+            "soak: report {} (latency verdict {})",
+            opts.out.join("report.html").display(),
+            if r.pass { "PASS" } else { "FAIL" }
+        ),
+        Err(e) => bail!("writing the report: {e:#}"),
+    }
+    Ok(SoakOutcome {
+        invariants: invs,
+        pass,
+        json: json_path,
+    })
+}

@@ -1,0 +1,75 @@
+//! The short soak CI runs: about 60 s of the full plant (EPAS and chassis loops, CAN link,
+//! simulator emulator over the loopback) with every fault kind injected once, then every
+//! invariant of `soak.json` must pass, every fault must have been detected, counted exactly
+//! and recovered from, and the report must exist.
+
+use serde_json::Value;
+use std::process::Command;
+
+#[test]
+fn soak_short_every_fault_once_all_invariants_pass() {
+    let dir = std::env::temp_dir().join(format!("steerplant-soak-short-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .args([
+            "soak",
+            "--duration",
+            "60s",
+            "--status-every",
+            "15s",
+            "--baseline",
+            "10s",
+        ])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("running steerplant soak");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{stdout}\n{stderr}");
+    let text = std::fs::read_to_string(dir.join("soak.json"))
+        .unwrap_or_else(|e| panic!("no soak.json ({e}); stderr: {stderr}"));
+    let j: Value = serde_json::from_str(&text).unwrap();
+
+    // Every kind once (the cut twice: 100 ms and 1 s), each injected and judged.
+    let faults = j["faults"].as_array().unwrap();
+    let kinds: std::collections::BTreeSet<&str> =
+        faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
+    assert_eq!(
+        kinds.into_iter().collect::<Vec<_>>(),
+        ["chassis", "counter", "crc", "cut", "dlc", "load", "range", "unknown"]
+    );
+    assert_eq!(faults.len(), 9);
+    for f in faults {
+        assert_ne!(f["detected"], false, "{} not detected", f["spec"]);
+        assert_eq!(f["counts_ok"], true, "{} miscounted: {f}", f["spec"]);
+        assert_eq!(f["recovered"], true, "{} did not recover: {f}", f["spec"]);
+    }
+    let mut failed = Vec::new();
+    for i in j["invariants"].as_array().unwrap() {
+        if i["pass"] == false {
+            failed.push(format!("{}: {}", i["name"], i["figure"]));
+        }
+    }
+    assert!(
+        failed.is_empty(),
+        "failed invariants:\n{}",
+        failed.join("\n")
+    );
+    assert_eq!(j["verdict"], "PASS");
+    assert!(out.status.success(), "soak exited with {}", out.status);
+    // The run's files and the report.
+    for f in [
+        "epas.wakeup.hlog",
+        "chassis.compute.hlog",
+        "can.e2e.hlog",
+        "report.html",
+        "report.md",
+        "epas.wakeup.hgrm",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    assert!(html.contains("Soak invariants"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
