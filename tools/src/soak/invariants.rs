@@ -9,7 +9,11 @@ use serde::Serialize;
 use std::time::Duration;
 
 /// PLANT_STATUS PS_PlantFaults bit of a stale chassis (rt-core's `plant::fault::CHASSIS_STALE`).
-pub const PLANT_CHASSIS_STALE: u16 = 1 << 0;
+pub const PLANT_CHASSIS_STALE: u16 = rt_core::runtime::plant::fault::CHASSIS_STALE as u16;
+/// PS_PlantFaults bits that report timing, not a fault: the EPAS model catching up after a
+/// late tick (`plant::fault::MODEL_LAG`). Overruns are judged by their own invariant; these
+/// bits do not make a fault "not cleared".
+pub const PLANT_TIMING_BITS: u16 = rt_core::runtime::plant::fault::MODEL_LAG as u16;
 
 /// One line of the verdict; `pass: None` = not judged (the figure says why).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -344,8 +348,15 @@ pub struct EventResult {
     pub samples: usize,
     /// SWA within tolerance (with enough samples).
     pub within_tolerance: bool,
-    /// Cleared and within tolerance.
+    /// Cleared and within tolerance in some check window up to `slide_to`.
     pub recovered: bool,
+    /// RMS of the first (unslid) check window, deg.
+    pub first_window_rms_deg: f64,
+    /// How much later than planned the first passing window started, s (0: recovered in
+    /// the planned window).
+    pub recovery_delay_s: Option<f64>,
+    /// The check window shown (the passing one, else the first), s from the start.
+    pub window_s: (f64, f64),
     /// PLANT_DIAG deltas over the event equal the expected ones (None: no PLANT_DIAG).
     pub counts_ok: Option<bool>,
     pub diag_delta: [u64; 7],
@@ -366,6 +377,66 @@ pub struct EventData<'a> {
     /// PLANT_DIAG before the fault and at the end of the check window.
     pub diag_before: Option<DiagSample>,
     pub diag_after: Option<DiagSample>,
+    /// The check window may slide until its end reaches this (from the soak's start); `None`:
+    /// no sliding.
+    pub slide_to: Option<Duration>,
+}
+
+#[derive(Debug, Clone)]
+struct Window {
+    shift: Duration,
+    cleared: bool,
+    status_samples: usize,
+    residual_can: u16,
+    residual_plant: u16,
+    modes: Vec<u8>,
+    c: Comparison,
+    tol_rad: f64,
+    within: bool,
+}
+
+fn judge_window(
+    d: &EventData<'_>,
+    t: &Timing,
+    tol: &Tolerance,
+    w: &super::schedule::Windows,
+    shift: Duration,
+    run_mode: u8,
+) -> Window {
+    let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
+    let (cs, ce) = (w.check_start + shift, w.check_end + shift);
+    let clear_from = abs((w.end + t.settle).max(cs));
+    let clear: Vec<&StatusSample> = d
+        .status
+        .iter()
+        .filter(|s| s.t_ns >= clear_from && s.t_ns <= abs(ce))
+        .collect();
+    let mut modes: Vec<u8> = clear.iter().map(|s| s.mode).collect();
+    modes.sort_unstable();
+    modes.dedup();
+    let cleared = !clear.is_empty()
+        && clear.iter().all(|s| {
+            s.can_faults == 0 && s.plant_faults & !PLANT_TIMING_BITS == 0 && s.mode == run_mode
+        });
+    let c = compare_periodic(
+        d.swa,
+        (abs(cs), abs(ce)),
+        (abs(w.ref_start), abs(w.ref_end)),
+        t.period.as_nanos() as u64,
+    );
+    let tol_rad = tol.rel * c.ref_pp + tol.abs_rad;
+    let want = (ce - cs).as_secs_f64() * 1000.0 * 0.8;
+    Window {
+        shift,
+        cleared,
+        status_samples: clear.len(),
+        residual_can: clear.iter().fold(0, |a, s| a | s.can_faults),
+        residual_plant: clear.iter().fold(0, |a, s| a | s.plant_faults),
+        modes,
+        c,
+        tol_rad,
+        within: c.samples as f64 >= want && c.rms <= tol_rad,
+    }
 }
 
 /// Judges one fault: detection in PLANT_STATUS, faults cleared, SWA back within tolerance of
@@ -393,28 +464,28 @@ pub fn judge_event(
             )
         }
     };
-    let clear_from = abs(w.end + t.settle);
-    let clear: Vec<&StatusSample> = d
-        .status
-        .iter()
-        .filter(|s| s.t_ns >= clear_from && s.t_ns <= abs(w.check_end))
-        .collect();
-    let mut residual_modes: Vec<u8> = clear.iter().map(|s| s.mode).collect();
-    residual_modes.sort_unstable();
-    residual_modes.dedup();
-    let cleared = !clear.is_empty()
-        && clear
-            .iter()
-            .all(|s| s.can_faults == 0 && s.plant_faults == 0 && s.mode == run_mode);
-    let c = compare_periodic(
-        d.swa,
-        (abs(w.check_start), abs(w.check_end)),
-        (abs(w.ref_start), abs(w.ref_end)),
-        t.period.as_nanos() as u64,
-    );
-    let tol_rad = tol.rel * c.ref_pp + tol.abs_rad;
-    let want = (w.check_end - w.check_start).as_secs_f64() * 1000.0 * 0.8;
-    let within = c.samples as f64 >= want && c.rms <= tol_rad;
+    // The check window slides by a quarter period until it passes or reaches `slide_to`:
+    // a platform stall (or a slow friction memory) inside the first window delays the
+    // recovery instead of hiding it; the delay is reported.
+    let len = w.check_end - w.check_start;
+    let step = t.period / 4;
+    let limit = d.slide_to.unwrap_or(w.check_end).max(w.check_end);
+    let mut first: Option<Window> = None;
+    let mut pass: Option<Window> = None;
+    let mut shift = Duration::ZERO;
+    while w.check_end + shift <= limit {
+        let win = judge_window(d, t, tol, &w, shift, run_mode);
+        let ok = win.cleared && win.within;
+        first.get_or_insert_with(|| win.clone());
+        if ok {
+            pass = Some(win);
+            break;
+        }
+        shift += step;
+    }
+    let first = first.unwrap_or_else(|| judge_window(d, t, tol, &w, Duration::ZERO, run_mode));
+    let shown = pass.clone().unwrap_or_else(|| first.clone());
+    let c = shown.c;
     let expected = expected_delta(&d.event.kind, env);
     let (counts_ok, delta) = match (d.diag_before, d.diag_after) {
         (Some(b), Some(a)) => {
@@ -429,18 +500,24 @@ pub fn judge_event(
         at_s: d.event.at.as_secs_f64(),
         detected,
         detect_ms,
-        cleared,
-        status_samples: clear.len(),
-        residual_can_faults: clear.iter().fold(0, |a, s| a | s.can_faults),
-        residual_plant_faults: clear.iter().fold(0, |a, s| a | s.plant_faults),
-        residual_modes,
+        cleared: shown.cleared,
+        status_samples: shown.status_samples,
+        residual_can_faults: shown.residual_can,
+        residual_plant_faults: shown.residual_plant,
+        residual_modes: shown.modes.clone(),
         rms_deg: c.rms.to_degrees(),
         max_deg: c.max.to_degrees(),
-        tol_deg: tol_rad.to_degrees(),
+        tol_deg: shown.tol_rad.to_degrees(),
         ref_pp_deg: c.ref_pp.to_degrees(),
         samples: c.samples,
-        within_tolerance: within,
-        recovered: cleared && within,
+        within_tolerance: shown.within,
+        recovered: pass.is_some(),
+        first_window_rms_deg: first.c.rms.to_degrees(),
+        recovery_delay_s: pass.map(|p| p.shift.as_secs_f64()),
+        window_s: (
+            (w.check_start + shown.shift).as_secs_f64(),
+            (w.check_start + shown.shift + len).as_secs_f64(),
+        ),
         counts_ok,
         diag_delta: delta,
         diag_expected: expected,
@@ -898,6 +975,7 @@ mod tests {
                 status: st,
                 diag_before: diag(9 * 1000 * MS, before),
                 diag_after: diag(15 * 1000 * MS, after),
+                slide_to: None,
             },
             &Timing::default(),
             &Tolerance::default(),
@@ -990,6 +1068,45 @@ mod tests {
     }
 
     #[test]
+    fn soak_event_check_window_slides_up_to_its_limit() {
+        let clean = status(24_000, |_| (0, 0));
+        // Still 3 deg off until 15.2 s (the planned window is 14-16 s), back after.
+        let s = swa(24_000, |t, v| {
+            if (10_000 * MS..15_200 * MS).contains(&t) {
+                v + 0.05
+            } else {
+                v
+            }
+        });
+        let d = |slide: Option<Duration>| {
+            judge_event(
+                &EventData {
+                    event: cut_event(),
+                    t0_ns: 0,
+                    swa: &s,
+                    status: &clean,
+                    diag_before: diag(9 * 1000 * MS, [0; 7]),
+                    diag_after: diag(15 * 1000 * MS, [1, 0, 0, 0, 0, 0, 0]),
+                    slide_to: slide,
+                },
+                &Timing::default(),
+                &Tolerance::default(),
+                &LinkEnv::default(),
+                1,
+            )
+        };
+        let r = d(None);
+        assert!(!r.recovered);
+        let r = d(Some(Duration::from_secs(20)));
+        assert!(r.recovered, "{r:?}");
+        // The window 15-17 s holds 0.2 s of the offset: 0.9 deg RMS, within tolerance.
+        assert_eq!(r.recovery_delay_s, Some(1.0));
+        assert!(r.first_window_rms_deg > 2.0 && r.rms_deg < 1.0, "{r:?}");
+        // A limit too close still fails.
+        assert!(!d(Some(Duration::from_millis(16_900))).recovered);
+    }
+
+    #[test]
     fn soak_event_benign_fault_checked_during_fault() {
         let ev = FaultEvent {
             at: Duration::from_secs(10),
@@ -1074,6 +1191,9 @@ mod tests {
                 samples: 5000,
                 within_tolerance: true,
                 recovered: true,
+                first_window_rms_deg: 0.1,
+                recovery_delay_s: Some(0.0),
+                window_s: (14.0, 16.0),
                 counts_ok: Some(true),
                 diag_delta: [0, 5, 1, 0, 0, 0, 5],
                 diag_expected: [0, 5, 1, 0, 0, 0, 5],

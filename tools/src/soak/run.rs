@@ -406,7 +406,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
         .iter()
         .map(|e| {
             let w = e.windows(&t);
-            w.check_end - w.ref_start
+            w.check_end + 2 * t.period - w.ref_start
         })
         .max()
         .unwrap_or(Duration::ZERO);
@@ -584,14 +584,21 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
         }
         // Judge every fault whose check window has passed.
         while judged.len() < injected.len() {
-            let ev = injected[judged.len()];
+            let i = judged.len();
+            let ev = injected[i];
             let w = ev.windows(&t);
-            if now < ns(w.check_end) + 150_000_000 {
+            // The check may slide up to two periods later, while clear of the next fault's
+            // reference period and of the end of the soak.
+            let mut slide_to = (w.check_end + 2 * t.period).min(opts.duration);
+            if let Some(n) = opts.schedule.events.get(i + 1) {
+                slide_to = slide_to.min(n.at.saturating_sub(t.margin)).max(w.check_end);
+            }
+            if now < ns(slide_to) + 150_000_000 {
                 break;
             }
             let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?;
-            let swa = m.swa_between(ns(w.ref_start), ns(w.check_end));
-            let status = m.status_between(ns(w.start), ns(w.check_end));
+            let swa = m.swa_between(ns(w.ref_start), ns(slide_to));
+            let status = m.status_between(ns(w.start), ns(slide_to));
             let data = EventData {
                 event: ev,
                 t0_ns: t0,
@@ -599,6 +606,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                 status: &status,
                 diag_before: m.diag_at(ns(w.start).saturating_sub(1)),
                 diag_after: m.diag_at(ns(w.check_end)),
+                slide_to: Some(slide_to),
             };
             if let Err(e) = write_event_files(&opts.out, judged.len(), &ev, &t, t0, &swa) {
                 eprintln!("soak: writing the plot of {}: {e:#}", ev.kind);
@@ -607,8 +615,8 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                 invariants::judge_event(&data, &t, &opts.tolerance, &env, run_mode.unwrap_or(0));
             drop(m);
             println!(
-                "soak: {} judged {}: detected {}, cleared {}, SWA rms {:.3} deg (tolerance {:.2}), \
-                 counts {}",
+                "soak: {} judged {}: detected {}, cleared {}, SWA rms {:.3} deg (tolerance {:.2}, \
+                 window {:.2}-{:.2} s{}), counts {}",
                 fmt_t(Duration::from_nanos(now - t0)),
                 r.spec,
                 match r.detected {
@@ -619,6 +627,13 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                 r.cleared,
                 r.rms_deg,
                 r.tol_deg,
+                r.window_s.0,
+                r.window_s.1,
+                match r.recovery_delay_s {
+                    Some(d) if d > 0.0 => format!(", {d:.2} s later than planned"),
+                    Some(_) => String::new(),
+                    None => ", NOT recovered".into(),
+                },
                 match r.counts_ok {
                     Some(true) => "exact",
                     Some(false) => "WRONG",
