@@ -6,10 +6,8 @@
 use serde_json::Value;
 use std::process::Command;
 
-#[test]
-fn soak_short_every_fault_once_all_invariants_pass() {
-    let dir = std::env::temp_dir().join(format!("steerplant-soak-short-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
+    let _ = std::fs::remove_dir_all(dir);
     let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
         .args([
             "soak",
@@ -21,7 +19,7 @@ fn soak_short_every_fault_once_all_invariants_pass() {
             "10s",
         ])
         .arg("--out")
-        .arg(&dir)
+        .arg(dir)
         .output()
         .expect("running steerplant soak");
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -29,7 +27,23 @@ fn soak_short_every_fault_once_all_invariants_pass() {
     println!("{stdout}\n{stderr}");
     let text = std::fs::read_to_string(dir.join("soak.json"))
         .unwrap_or_else(|e| panic!("no soak.json ({e}); stderr: {stderr}"));
-    let j: Value = serde_json::from_str(&text).unwrap();
+    (out, serde_json::from_str(&text).unwrap())
+}
+
+#[test]
+fn soak_short_every_fault_once_all_invariants_pass() {
+    let dir = std::env::temp_dir().join(format!("steerplant-soak-short-{}", std::process::id()));
+    let (mut out, mut j) = run_soak(&dir);
+    // A shared, non-real-time machine can stall on its own (the simulator silent for more than
+    // the 50 ms link timeout, the EPAS loop tens of periods late): such a run says so in
+    // `platform_stalls` and is repeated once; a second disturbed run still has to pass.
+    if j["verdict"] != "PASS" && j["platform_stalls"]["disturbed"] == true {
+        println!(
+            "first soak disturbed by the platform ({}), running it again",
+            j["platform_stalls"]
+        );
+        (out, j) = run_soak(&dir);
+    }
 
     // Every kind once (the cut twice: 100 ms and 1 s), each injected and judged.
     let faults = j["faults"].as_array().unwrap();

@@ -1070,9 +1070,9 @@ mod tests {
     #[test]
     fn soak_event_check_window_slides_up_to_its_limit() {
         let clean = status(24_000, |_| (0, 0));
-        // Still 3 deg off until 15.2 s (the planned window is 14-16 s), back after.
+        // Still 3 deg off until 14.7 s (the planned window is 13.5-15.5 s), back after.
         let s = swa(24_000, |t, v| {
-            if (10_000 * MS..15_200 * MS).contains(&t) {
+            if (10_000 * MS..14_700 * MS).contains(&t) {
                 v + 0.05
             } else {
                 v
@@ -1099,11 +1099,11 @@ mod tests {
         assert!(!r.recovered);
         let r = d(Some(Duration::from_secs(20)));
         assert!(r.recovered, "{r:?}");
-        // The window 15-17 s holds 0.2 s of the offset: 0.9 deg RMS, within tolerance.
+        // The window 14.5-16.5 s holds 0.2 s of the offset: 0.9 deg RMS, within tolerance.
         assert_eq!(r.recovery_delay_s, Some(1.0));
         assert!(r.first_window_rms_deg > 2.0 && r.rms_deg < 1.0, "{r:?}");
         // A limit too close still fails.
-        assert!(!d(Some(Duration::from_millis(16_900))).recovered);
+        assert!(!d(Some(Duration::from_millis(16_400))).recovered);
     }
 
     #[test]

@@ -840,6 +840,21 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
         });
     }
     let pass = invs.iter().all(|i| i.pass != Some(false));
+    // Disturbances this platform caused on its own (not scheduled): the simulator silent for
+    // longer than the link timeout, the EPAS loop stalled for many periods.
+    let scheduled_lost = expected.diag[0];
+    let eplant = epas_counters.snapshot();
+    let stalls = json!({
+        "simulator_gaps_unscheduled": m.wire.gaps_over_timeout.saturating_sub(scheduled_lost),
+        "simulator_longest_gap_ms": m.wire.max_gap_ns as f64 / 1e6,
+        "simulator_skipped_periods": sim_summary.skipped,
+        "epas_max_lag_steps": eplant.max_lag_steps,
+        "epas_max_wakeup_ms": epas_w.max as f64 / 1e6,
+        "disturbed": m.wire.gaps_over_timeout > scheduled_lost || eplant.max_lag_steps >= 20,
+    });
+    if stalls["disturbed"] == true {
+        println!("soak: the platform stalled on its own during the run: {stalls}");
+    }
 
     let sched_fifo = epas_summary.status.sched_fifo;
     let j = json!({
@@ -926,6 +941,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             Err(e) => json!({"error": e}),
         },
         "rss_kib": rss,
+        "platform_stalls": stalls,
     });
     let json_path = opts.out.join("soak.json");
     std::fs::write(&json_path, serde_json::to_string_pretty(&j)?)

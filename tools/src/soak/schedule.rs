@@ -167,11 +167,13 @@ impl Default for Timing {
         Self {
             period: Duration::from_secs(2),
             // The steering's friction keeps a memory of a disturbance (stick at the sine's
-            // turning points) that decays over a couple of periods: 3 s after a 1 s torque cut
-            // the SWA is back within ~1 deg RMS of the undisturbed run.
-            settle: Duration::from_secs(3),
+            // turning points) that decays over a couple of periods: measured 3 s after a 1 s
+            // torque cut 0.6 deg RMS, after 2 s 1.7 deg (tolerance ~1.9 deg).
+            settle: Duration::from_millis(2500),
             margin: Duration::from_millis(100),
-            warmup: Duration::from_secs(5),
+            // From rest the plant needs a few periods to reach its periodic steady state (the
+            // first reference period must be clean of that transient).
+            warmup: Duration::from_secs(8),
             detect_after: Duration::from_millis(500),
         }
     }
@@ -558,9 +560,9 @@ mod tests {
         let t = Timing::default();
         let d = Duration::from_secs(60);
         // Second cut's reference period overlaps the first cut's settle time.
-        let s = FaultSchedule::parse("cut1s@10s,crc@14s").unwrap();
+        let s = FaultSchedule::parse("cut1s@10s,crc@15.5s").unwrap();
         assert!(s.check(d, &t).unwrap_err().contains("too soon"));
-        assert!(FaultSchedule::parse("cut1s@10s,crc@16.2s")
+        assert!(FaultSchedule::parse("cut1s@10s,crc@15.7s")
             .unwrap()
             .check(d, &t)
             .is_ok());
@@ -584,8 +586,8 @@ mod tests {
         };
         let w = e.windows(&t);
         assert_eq!(w.end, ms(11_000));
-        assert_eq!(w.check_start, ms(14_000));
-        assert_eq!(w.check_end, ms(16_000));
+        assert_eq!(w.check_start, ms(13_500));
+        assert_eq!(w.check_end, ms(15_500));
         assert_eq!((w.ref_start, w.ref_end), (ms(7_900), ms(9_900)));
         // A benign fault is checked from its start.
         let e = FaultEvent {
