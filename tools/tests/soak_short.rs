@@ -1,7 +1,8 @@
 //! The short soak CI runs: about 60 s of the full plant (EPAS and chassis loops, CAN link,
 //! simulator emulator over the loopback) with every fault kind injected once, then every
 //! invariant of `soak.json` must pass, every fault must have been detected, counted exactly
-//! and recovered from, and the report must exist.
+//! and recovered from, and the report must exist. Takes about 75 s (60 s soak, 10 s
+//! cyclictest, start-up and report).
 
 use serde_json::Value;
 use std::process::Command;

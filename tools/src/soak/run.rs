@@ -517,7 +517,8 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let mut setup_error: Option<anyhow::Error> = None;
     loop {
         let now = monotonic_now_ns();
-        if now >= end {
+        // After the end, only until the last faults are judged (their windows end by then).
+        if now >= end && (judged.len() == injected.len() || now >= end + 1_000_000_000) {
             break;
         }
         if signal::stop_requested() {
@@ -534,7 +535,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             startup_diag = m.diag_at(now);
         }
         // Inject.
-        if let Some(ev) = opts.schedule.events.get(next) {
+        if let Some(ev) = opts.schedule.events.get(next).filter(|_| now < end) {
             if now >= ns(ev.at) {
                 let actual = FaultEvent {
                     at: Duration::from_nanos(now - t0),
