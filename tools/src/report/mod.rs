@@ -122,6 +122,47 @@ pub struct RunInfo {
     pub counters: BTreeMap<String, Counters>,
     /// A soak's invariants ({name, pass, figure}).
     pub invariants: Vec<Check>,
+    /// A soak's per-fault results, as table rows.
+    pub faults: Vec<Vec<String>>,
+}
+
+const FAULT_HEADER: [&str; 8] = [
+    "fault",
+    "detected",
+    "after (ms)",
+    "cleared",
+    "SWA rms vs reference (deg)",
+    "tolerance (deg)",
+    "check window (s)",
+    "counted exactly",
+];
+
+fn fault_row(f: &Value) -> Vec<String> {
+    let b = |v: &Value| match v.as_bool() {
+        Some(true) => "yes".to_string(),
+        Some(false) => "NO".to_string(),
+        None => "n/a".to_string(),
+    };
+    let num = |v: &Value, d: usize| v.as_f64().map_or("-".into(), |x| format!("{x:.d$}"));
+    let w = &f["window_s"];
+    vec![
+        f["spec"].as_str().unwrap_or("?").to_string(),
+        b(&f["detected"]),
+        num(&f["detect_ms"], 1),
+        b(&f["cleared"]),
+        format!(
+            "{}{}",
+            num(&f["rms_deg"], 3),
+            if f["recovered"] == false {
+                " NOT recovered"
+            } else {
+                ""
+            }
+        ),
+        num(&f["tol_deg"], 2),
+        format!("{}-{}", num(&w[0], 2), num(&w[1], 2)),
+        b(&f["counts_ok"]),
+    ]
 }
 
 /// What [`generate`] produced.
@@ -220,6 +261,9 @@ pub fn read_run_info(dir: &Path) -> Result<RunInfo> {
                     }
                 }
             }
+        }
+        if let Some(fs) = v.get("faults").and_then(|i| i.as_array()) {
+            info.faults.extend(fs.iter().map(fault_row));
         }
         if let Some(inv) = v.get("invariants").and_then(|i| i.as_array()) {
             for i in inv {
@@ -391,6 +435,8 @@ enum Block {
     Para(String),
     Table(Vec<String>, Vec<Vec<String>>),
     Chart(String, String),
+    /// A chart already written under `faults/`.
+    FaultChart(String, String),
     Pre(String),
 }
 
@@ -433,6 +479,9 @@ fn render_md(blocks: &[Block]) -> String {
             }
             Block::Chart(file, _) => {
                 let _ = writeln!(s, "![{file}](plots/{file}.svg)\n");
+            }
+            Block::FaultChart(file, _) => {
+                let _ = writeln!(s, "![{file}](faults/{file}.svg)\n");
             }
             Block::Pre(t) => {
                 let _ = writeln!(s, "```\n{t}\n```\n");
@@ -480,7 +529,7 @@ fn render_html(title: &str, blocks: &[Block]) -> String {
                 }
                 s.push_str("</table>\n");
             }
-            Block::Chart(_, svg) => {
+            Block::Chart(_, svg) | Block::FaultChart(_, svg) => {
                 let _ = writeln!(s, "<div>{svg}</div>");
             }
             Block::Pre(t) => {
@@ -560,6 +609,34 @@ pub fn generate(dir: &Path, budgets: &Budgets) -> Result<ReportSummary> {
     if !info.invariants.is_empty() {
         blocks.push(Block::Heading(2, "Soak invariants".into()));
         blocks.push(checks_table(&info.invariants));
+    }
+    let mut fault_plots: Vec<(String, String)> = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(dir.join("faults")) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "svg") {
+                if let (Some(n), Ok(svg)) = (p.file_stem(), std::fs::read_to_string(&p)) {
+                    fault_plots.push((n.to_string_lossy().into_owned(), svg));
+                }
+            }
+        }
+    }
+    fault_plots.sort();
+    if !info.faults.is_empty() {
+        blocks.push(Block::Heading(2, "Faults".into()));
+        blocks.push(Block::Para(
+            "Each fault is judged against the clean period of the periodic driver input right \
+             before it: detection in PLANT_STATUS, fault bits cleared and SWA within tolerance \
+             after the settle time, PLANT_DIAG counters increased exactly as injected."
+                .into(),
+        ));
+        blocks.push(Block::Table(
+            FAULT_HEADER.map(String::from).to_vec(),
+            info.faults.clone(),
+        ));
+        for (n, svg) in &fault_plots {
+            blocks.push(Block::FaultChart(n.clone(), svg.clone()));
+        }
     }
 
     // Platform.
