@@ -466,7 +466,8 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     dcfg.status_every = Duration::from_secs(3600);
     // The simulator runs as an ideal one: SCHED_FIFO on the EPAS core below the EPAS loop
     // (which preempts it within microseconds; the chassis core keeps only the chassis loop and
-    // the CAN link, so the simulator never delays the chassis), so its 1 kHz torque stream does not depend on the load of this machine.
+    // the CAN link, so the simulator never delays the chassis). Its 1 kHz torque stream then
+    // does not depend on the load of this machine.
     // Its end of the link outlives it (kept in `keep`) so the link sees no closed transport.
     let keep: Arc<Mutex<Vec<Box<dyn io_can::Transport + Send>>>> = Arc::default();
     let mut emu = DriveEmulator::new(
