@@ -3,6 +3,8 @@
 pub mod baseline;
 pub mod drive;
 pub mod paper;
+pub mod report;
 pub mod rig;
 pub mod run;
 pub mod sim;
+pub mod soak;

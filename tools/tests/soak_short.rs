@@ -1,0 +1,98 @@
+//! The short soak CI runs: about 60 s of the full plant (EPAS and chassis loops, CAN link,
+//! simulator emulator over the loopback) with every fault kind injected once, then every
+//! invariant of `soak.json` must pass, every fault must have been detected, counted exactly
+//! and recovered from, and the report must exist. Takes about 75 s (60 s soak, 10 s
+//! cyclictest, start-up and report).
+
+use serde_json::Value;
+use std::process::Command;
+
+fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
+    let _ = std::fs::remove_dir_all(dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .args([
+            "soak",
+            "--duration",
+            "60s",
+            "--status-every",
+            "15s",
+            "--baseline",
+            "10s",
+        ])
+        // CI runs on shared, non-real-time VMs and this test on the debug build: the latency
+        // verdicts are kept as smoke checks with CI's margins (5x the cyclictest floor taken
+        // after the soak, 100 us EPAS / 500 us chassis compute p99.9; measured here: wake-up
+        // 0.4-3.3x, EPAS 16-93 us, chassis 34-194 us). The configured 1.2x / 20 us / 100 us
+        // targets are for the long soak on a quiet machine with the release build.
+        .args(["--set", "runtime.wakeup_vs_baseline_factor=5"])
+        .args(["--set", "runtime.epas_compute_budget_us=100"])
+        .args(["--set", "runtime.chassis_compute_budget_us=500"])
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .expect("running steerplant soak");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!("{stdout}\n{stderr}");
+    let text = std::fs::read_to_string(dir.join("soak.json"))
+        .unwrap_or_else(|e| panic!("no soak.json ({e}); stderr: {stderr}"));
+    (out, serde_json::from_str(&text).unwrap())
+}
+
+#[test]
+fn soak_short_every_fault_once_all_invariants_pass() {
+    let dir = std::env::temp_dir().join(format!("steerplant-soak-short-{}", std::process::id()));
+    let (mut out, mut j) = run_soak(&dir);
+    // A shared, non-real-time machine can stall on its own (the simulator silent for more than
+    // the 50 ms link timeout, the EPAS loop tens of periods late): such a run says so in
+    // `platform_stalls` and is repeated once; a second disturbed run still has to pass.
+    if j["verdict"] != "PASS" && j["platform_stalls"]["disturbed"] == true {
+        println!(
+            "first soak disturbed by the platform ({}), running it again",
+            j["platform_stalls"]
+        );
+        (out, j) = run_soak(&dir);
+    }
+
+    // Every kind once (the cut twice: 100 ms and 1 s), each injected and judged.
+    let faults = j["faults"].as_array().unwrap();
+    let kinds: std::collections::BTreeSet<&str> =
+        faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
+    assert_eq!(
+        kinds.into_iter().collect::<Vec<_>>(),
+        ["chassis", "counter", "crc", "cut", "dlc", "load", "range", "unknown"]
+    );
+    assert_eq!(faults.len(), 9);
+    for f in faults {
+        assert_ne!(f["detected"], false, "{} not detected", f["spec"]);
+        assert_eq!(f["counts_ok"], true, "{} miscounted: {f}", f["spec"]);
+        assert_eq!(f["recovered"], true, "{} did not recover: {f}", f["spec"]);
+    }
+    let mut failed = Vec::new();
+    for i in j["invariants"].as_array().unwrap() {
+        if i["pass"] == false {
+            failed.push(format!("{}: {}", i["name"], i["figure"]));
+        }
+    }
+    assert!(
+        failed.is_empty(),
+        "failed invariants:\n{}",
+        failed.join("\n")
+    );
+    assert_eq!(j["verdict"], "PASS");
+    assert!(out.status.success(), "soak exited with {}", out.status);
+    // The run's files and the report.
+    for f in [
+        "epas.wakeup.hlog",
+        "chassis.compute.hlog",
+        "can.e2e.hlog",
+        "report.html",
+        "report.md",
+        "epas.wakeup.hgrm",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    assert!(html.contains("Soak invariants"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
