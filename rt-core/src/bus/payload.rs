@@ -108,6 +108,9 @@ pub struct EpasStatePayload {
     pub boundary_rack_velocity: f64,
     /// Vehicle speed at `boundary_step`, m/s.
     pub boundary_vehicle_speed: f64,
+    /// Rack position of the EPAS state at `boundary_step`, m: a chassis that joins the grid
+    /// (restart) or lost steps resynchronises its own integrated rack position to it.
+    pub boundary_rack_position: f64,
     /// Bit 0: a published value was non-finite or out of its physical range and was clamped.
     pub flags: u64,
 }

@@ -296,6 +296,16 @@ impl ChassisStepper {
         (out, energy)
     }
 
+    /// Sets the chassis' integrated rack position to `x` (m), e.g. the EPAS's absolute position
+    /// when a chassis joins a running plant.
+    pub fn resync_rack_position(&mut self, x: f64) {
+        if x.is_finite() {
+            let mut state = self.chassis.state();
+            state[crate::chassis::idx::RACK_POSITION] = x;
+            self.chassis.set_state(&state);
+        }
+    }
+
     /// The (constant) rack velocity the chassis uses over the current macro step.
     pub fn rack_velocity_used(&self) -> f64 {
         self.rack_velocity.mean()

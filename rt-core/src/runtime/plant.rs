@@ -69,13 +69,15 @@ pub mod fault {
 }
 
 /// [`PlantStatusPayload::mode`] values.
+/// The same numbers as the DBC's PS_Mode (0 INIT, 1 RUN, 2 DEGRADED, 3 FAULT), which the CAN
+/// link passes through; the driver source is not a mode (see [`PlantSetup::driver`]).
 pub mod mode {
     /// Set up, not yet ticking.
     pub const INIT: u32 = 0;
-    /// Driven by the built-in scenario.
-    pub const SCENARIO: u32 = 1;
-    /// Driven by the bus driver command (CAN bridge).
-    pub const BUS: u32 = 2;
+    /// Ticking, no fault bit set.
+    pub const RUN: u32 = 1;
+    /// Ticking with a fault bit set (stale chassis or driver, clamped value, model lag).
+    pub const DEGRADED: u32 = 2;
 }
 
 /// Model steps a late EPAS tick may run (the skipped ones and its own).
@@ -389,6 +391,7 @@ fn epas_payload(
         boundary_step: 0,
         boundary_rack_velocity: 0.0,
         boundary_vehicle_speed: 0.0,
+        boundary_rack_position: 0.0,
         flags: 0,
     }
 }
@@ -476,6 +479,7 @@ fn epas_tick_fn(
     payload.boundary_step = 0;
     payload.boundary_rack_velocity = payload.rack_velocity;
     payload.boundary_vehicle_speed = payload.vehicle_speed;
+    payload.boundary_rack_position = payload.rack_position;
     state_w.publish(payload);
     let mut status = PlantStatusPayload {
         step: 0,
@@ -487,15 +491,13 @@ fn epas_tick_fn(
         ..PlantStatusPayload::default()
     };
     status_w.publish(status);
-    status.mode = match driver_mode {
-        DriverMode::Scenario => mode::SCENARIO,
-        DriverMode::Bus => mode::BUS,
-    };
+    status.mode = mode::RUN;
 
     let mut km: u64 = 0; // stamp of the current state = next model step to compute
     let mut boundary_step = 0u64;
     let mut boundary_v = payload.boundary_rack_velocity;
     let mut boundary_speed = payload.boundary_vehicle_speed;
+    let mut boundary_x = payload.boundary_rack_position;
     let mut last_force = initial_force;
     let mut macro_energy = 0.0f64;
     let mut stale_consecutive = 0u64;
@@ -620,6 +622,7 @@ fn epas_tick_fn(
                 let mut f = false;
                 boundary_v = clamp_sym(o.rack_velocity, limits::RACK_VELOCITY, &mut f);
                 boundary_speed = clamp_range(speed, 0.0, limits::SPEED, &mut f);
+                boundary_x = clamp_sym(o.rack_position, limits::RACK_POSITION, &mut f);
             }
             if let Some(obs) = observer.as_mut() {
                 obs(km, &o);
@@ -644,6 +647,7 @@ fn epas_tick_fn(
         p.boundary_step = boundary_step;
         p.boundary_rack_velocity = boundary_v;
         p.boundary_vehicle_speed = boundary_speed;
+        p.boundary_rack_position = boundary_x;
         if f {
             faults |= fault::EPAS_CLAMPED;
             clamp_count += 1;
@@ -653,6 +657,11 @@ fn epas_tick_fn(
 
         status.step = km;
         status.fault_bits = faults;
+        status.mode = if faults == 0 {
+            mode::RUN
+        } else {
+            mode::DEGRADED
+        };
         status.epas_overruns = overruns;
         status.chassis_overruns = chassis_overruns;
         status.stale_chassis_steps = stale_consecutive;
@@ -795,6 +804,7 @@ fn chassis_tick_fn(
     let mut computed = 0u64;
     let mut overruns = 0u64;
     let mut lost = 0u64;
+    let mut resynced_at_lost = 0u64;
     let mut waits = 0u64;
     let mut clamp_count = 0u64;
     Ok(move |t: &Tick| {
@@ -825,6 +835,13 @@ fn chassis_tick_fn(
                 lost += b - jc;
             }
             jc = b;
+        }
+        if e.seq != 0 && b == jc && (computed == 0 || lost != resynced_at_lost) {
+            // The chassis integrates the rack position from the rack velocity; when it joins
+            // (start, restart) or after lost steps it takes the EPAS's absolute position, or
+            // the tie-rod force stays biased for good. At a cold start both are 0: bit-exact.
+            stepper.resync_rack_position(e.boundary_rack_position);
+            resynced_at_lost = lost;
         }
         if e.seq != 0 && b == jc {
             let (out, energy) =
