@@ -1,40 +1,13 @@
 //! `Chassis::step` must not allocate: a counting global allocator watches it. Only the test's
-//! own thread is counted while armed (the test harness allocates on its own threads).
+//! own thread is counted (the test harness allocates on its own threads).
 
 use rt_core::chassis::{Chassis, ChassisInput};
 use rt_core::config::{load, PlantConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use rt_core::runtime::alloc::{thread_allocations, CountingAllocator};
 
-struct Counting;
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if ARMED.with(|a| a.get()) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// The runtime's own counting allocator; only this thread's count is read.
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn step_does_not_allocate() {
@@ -47,14 +20,11 @@ fn step_does_not_allocate() {
         })
         .collect();
     let mut sink = 0.0;
-    // The counter works: an allocation while armed is seen.
-    ARMED.with(|a| a.set(true));
-    let probe = std::hint::black_box(vec![1u8; 16]);
-    ARMED.with(|a| a.set(false));
-    drop(probe);
-    assert!(ALLOCATIONS.load(Ordering::SeqCst) >= 1);
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    ARMED.with(|a| a.set(true));
+    // The counter works: an allocation on this thread is seen.
+    let probe_before = thread_allocations();
+    drop(std::hint::black_box(vec![1u8; 16]));
+    assert!(thread_allocations() > probe_before);
+    let before = thread_allocations();
     for (k, input) in inputs.iter().enumerate() {
         let dt = [0.001, 0.005, 0.01, 0.015, 0.02][k % 5];
         let out = c.step(input, dt);
@@ -63,8 +33,7 @@ fn step_does_not_allocate() {
         sink += c.derivatives(&x, input)[0] + c.output_of(&x, input).yaw_rate;
         c.set_state(&x);
     }
-    ARMED.with(|a| a.set(false));
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    let after = thread_allocations();
     assert!(sink.is_finite());
     assert_eq!(after - before, 0, "step allocated");
 }

@@ -1,39 +1,11 @@
 //! A counting global allocator: 10,000 plant-and-controller ticks allocate nothing.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use rt_core::runtime::alloc::{thread_allocations, CountingAllocator};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only the measuring thread counts: the test harness allocates on its own threads.
-    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn count() {
-    if COUNTING.with(|c| c.get()) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// The runtime's own counting allocator; only this thread's count is read (the test harness
+// allocates on its own threads).
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 use rt_core::epas::{ControllerParams, EpasParams, EpasPlant, PlantInput};
 
@@ -44,11 +16,10 @@ fn ten_thousand_ticks_allocate_nothing() {
     let mut plant = EpasPlant::new(&p, &c);
     let mut sink = 0.0;
     // the counter itself works (so a zero below means something)
-    COUNTING.with(|c| c.set(true));
-    let probe = ALLOCATIONS.load(Ordering::SeqCst);
+    let probe = thread_allocations();
     drop(std::hint::black_box(vec![1u8; 16]));
-    assert_eq!(ALLOCATIONS.load(Ordering::SeqCst) - probe, 1);
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    assert_eq!(thread_allocations() - probe, 1);
+    let before = thread_allocations();
     for k in 0..10_000 {
         let t = k as f64 * 1e-3;
         let y = plant.mechanics.output();
@@ -61,8 +32,7 @@ fn ten_thousand_ticks_allocate_nothing() {
         };
         sink += plant.tick(&u, 1e-3).swa;
     }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
-    COUNTING.with(|c| c.set(false));
+    let after = thread_allocations();
     assert!(sink.is_finite());
     assert_eq!(
         after - before,
