@@ -76,7 +76,8 @@ pub mod mode {
     pub const INIT: u32 = 0;
     /// Ticking, no fault bit set.
     pub const RUN: u32 = 1;
-    /// Ticking with a fault bit set (stale chassis or driver, clamped value, model lag).
+    /// Ticking with a fault bit set (stale chassis or driver, clamped value); model lag alone
+    /// is timing and leaves the mode at RUN.
     pub const DEGRADED: u32 = 2;
 }
 
@@ -657,7 +658,8 @@ fn epas_tick_fn(
 
         status.step = km;
         status.fault_bits = faults;
-        status.mode = if faults == 0 {
+        // MODEL_LAG is timing (the model catching up after a late tick), not a degraded plant.
+        status.mode = if faults & !fault::MODEL_LAG == 0 {
             mode::RUN
         } else {
             mode::DEGRADED
