@@ -58,7 +58,7 @@ use rt_core::bus::{
 use rt_core::config::PlantConfig;
 use rt_core::runtime::stats::{new_histogram, write_percentile_distribution};
 use rt_core::runtime::timer::{Clock, MonotonicClock};
-use rt_core::runtime::{alloc, spawn_rt, Percentiles, RtSpec, RtStatus};
+use rt_core::runtime::{alloc, reporter, spawn_rt, Percentiles, RtSpec, RtStatus};
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -220,23 +220,9 @@ impl CanLinkReport {
     /// runtime's `summary.txt`.
     pub fn table(&self) -> String {
         let p = &self.e2e_percentiles;
-        let us = |v: u64| v as f64 / 1000.0;
         let b = &self.bridge;
-        let mut s = format!(
-            "{:<10} {:<8} {:>9} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
-            "loop", "metric", "count", "p50_us", "p90_us", "p99_us", "p99.9_us", "max_us"
-        );
-        s.push_str(&format!(
-            "{:<10} {:<8} {:>9} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
-            "can",
-            "e2e",
-            p.count,
-            us(p.p50),
-            us(p.p90),
-            us(p.p99),
-            us(p.p999),
-            us(p.max)
-        ));
+        let mut s = reporter::percentile_header();
+        s.push_str(&reporter::percentile_row("can", "e2e", p));
         s.push_str(&format!(
             "can {}: frames in {} out {}, bus load {:.1} % at {} bit/s; link-lost events {}; \
              crc {} counter {} (repeated {} lost {}) dlc {} unknown-id {} range {} dropped {}; \

@@ -118,27 +118,36 @@ pub struct Reporter {
     handle: std::thread::JoinHandle<io::Result<Vec<LoopReport>>>,
 }
 
-/// A percentile table (µs) of every loop and metric, one line each.
-pub fn format_table(reports: &[LoopReport]) -> String {
-    let mut s = format!(
+/// The header line of a percentile table (µs), as [`format_table`] writes it.
+pub fn percentile_header() -> String {
+    format!(
         "{:<10} {:<8} {:>9} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
         "loop", "metric", "count", "p50_us", "p90_us", "p99_us", "p99.9_us", "max_us"
-    );
+    )
+}
+
+/// One line of a percentile table (µs): a loop's metric.
+pub fn percentile_row(name: &str, metric: &str, p: &Percentiles) -> String {
+    let us = |v: u64| v as f64 / 1000.0;
+    format!(
+        "{:<10} {:<8} {:>9} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
+        name,
+        metric,
+        p.count,
+        us(p.p50),
+        us(p.p90),
+        us(p.p99),
+        us(p.p999),
+        us(p.max)
+    )
+}
+
+/// A percentile table (µs) of every loop and metric, one line each.
+pub fn format_table(reports: &[LoopReport]) -> String {
+    let mut s = percentile_header();
     for r in reports {
         for m in METRICS {
-            let p = Percentiles::of(r.metric(m));
-            let us = |v: u64| v as f64 / 1000.0;
-            s.push_str(&format!(
-                "{:<10} {:<8} {:>9} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
-                r.name,
-                m,
-                p.count,
-                us(p.p50),
-                us(p.p90),
-                us(p.p99),
-                us(p.p999),
-                us(p.max)
-            ));
+            s.push_str(&percentile_row(&r.name, m, &Percentiles::of(r.metric(m))));
         }
         s.push_str(&format!(
             "{:<10} ticks {} overruns {} skipped {} compute_overruns {} budget_misses {} \
