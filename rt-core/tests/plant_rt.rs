@@ -187,7 +187,11 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
 #[test]
 fn plant_rt_chassis_stop_holds_force_raises_and_clears_staleness() {
     let _g = lock();
-    let config = PlantConfig::embedded_default();
+    let mut config = PlantConfig::embedded_default();
+    // The held force alone (the stand-in's spring would move it with the rack): the force is
+    // then bit-identical while stale. The stand-in is tested offline (tests/cosim_faults.rs)
+    // and in the soak's chassis restart (tools/tests/soak_short.rs).
+    config.runtime.stale_chassis_stand_in = false;
     let n_stale = config.runtime.chassis_stale_steps;
     let dt2 = config.runtime.chassis_period_ns();
     let scenario = Scenario::resolve("sine").unwrap();

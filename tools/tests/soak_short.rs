@@ -1,8 +1,8 @@
-//! The short soak CI runs: about 60 s of the full plant (EPAS and chassis loops, CAN link,
-//! simulator emulator over the loopback) with every fault kind injected once, then every
-//! invariant of `soak.json` must pass, every fault must have been detected, counted exactly
-//! and recovered from, and the report must exist. Takes about 75 s (60 s soak, 10 s
-//! cyclictest, start-up and report).
+//! The short soak CI runs: 90 s of the full plant (EPAS and chassis loops, CAN link,
+//! simulator emulator over the loopback) with the default schedule, every fault kind injected
+//! once, then every invariant of `soak.json` must pass, every fault must have been detected,
+//! counted exactly and recovered from, and the report must exist. Takes about 105 s (90 s
+//! soak, 10 s cyclictest, start-up and report).
 
 use serde_json::Value;
 use std::process::Command;
@@ -13,19 +13,11 @@ fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
         .args([
             "soak",
             "--duration",
-            "60s",
+            "90s",
             "--status-every",
             "15s",
             "--baseline",
             "10s",
-            // Every kind but the chassis restart. KNOWN DEFECT (issue 6, open): after the
-            // chassis loop is stopped for 500 ms and a new one joins the running grid, the
-            // plant's SWA does not return to the fault-free trajectory (and MODEL_LAG stays
-            // set) in this in-process soak, although the bus-level staleness raise/clear and
-            // the rejoin are tested and pass in rt-core/tests/plant_rt.rs and, with a real
-            // kill -9 of a separate chassis process, in tools/tests/run_cli.rs.
-            "--faults",
-            "cut100ms@8s,crcx5@13.5s,counterx3@19s,dlcx3@24.5s,unknownx20@30s,rangex3@35.5s,cut1s@41s,load2s@47.5s",
         ])
         // CI runs on shared, non-real-time VMs and this test on the debug build: the latency
         // verdicts are kept as smoke checks with CI's margins (5x the cyclictest floor taken
@@ -62,19 +54,16 @@ fn soak_short_every_fault_once_all_invariants_pass() {
         (out, j) = run_soak(&dir);
     }
 
-    eprintln!(
-        "soak_short: the chassis kill/restart fault is NOT injected here (known defect, issue 6)"
-    );
-    // Every kind once (the cut twice: 100 ms and 1 s) but the chassis restart, each injected
-    // and judged.
+    // The default schedule: every kind once (the cut twice: 100 ms and 1 s), each injected and
+    // judged.
     let faults = j["faults"].as_array().unwrap();
     let kinds: std::collections::BTreeSet<&str> =
         faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
     assert_eq!(
         kinds.into_iter().collect::<Vec<_>>(),
-        ["counter", "crc", "cut", "dlc", "load", "range", "unknown"]
+        ["chassis", "counter", "crc", "cut", "dlc", "load", "range", "unknown"]
     );
-    assert_eq!(faults.len(), 8);
+    assert_eq!(faults.len(), 9);
     for f in faults {
         assert_ne!(f["detected"], false, "{} not detected", f["spec"]);
         assert_eq!(f["counts_ok"], true, "{} miscounted: {f}", f["spec"]);

@@ -13,9 +13,12 @@
 //! completed macro step (the stepwise signals of the paper's Fig. 9).
 
 pub mod coupling;
+pub mod faults;
 pub mod metrics;
+pub mod stand_in;
 
 pub use coupling::{Coupling, CouplingPredictor};
+pub use stand_in::{RackLoadGradient, RackLoadStandIn};
 
 use crate::chassis::{Chassis, ChassisInput, ChassisOutput, CHASSIS_STATES};
 use crate::config::PlantConfig;

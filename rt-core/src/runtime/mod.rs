@@ -50,6 +50,11 @@ pub struct RuntimeParams {
     /// Chassis steps without a fresh chassis state before the EPAS loop raises the staleness
     /// fault (it holds the last tie-rod force meanwhile).
     pub chassis_stale_steps: u64,
+    /// Once the staleness fault is raised, the EPAS feels the held force plus the chassis'
+    /// steady-state rack-load gradient ([`crate::cosim::RackLoadStandIn`]) instead of the held
+    /// force alone, which lets the rack run off during a long outage.
+    #[serde(default = "default_stale_chassis_stand_in")]
+    pub stale_chassis_stand_in: bool,
     /// EPAS compute budget per tick, µs (target p99.9).
     pub epas_compute_budget_us: u64,
     /// Chassis compute budget per tick, µs (target p99.9).
@@ -73,6 +78,10 @@ pub struct RuntimeParams {
     pub coupling: String,
 }
 
+fn default_stale_chassis_stand_in() -> bool {
+    true
+}
+
 fn default_coupling() -> String {
     "zoh".into()
 }
@@ -87,6 +96,7 @@ impl Default for RuntimeParams {
             epas_core: 0,
             chassis_core: 1,
             chassis_stale_steps: 3,
+            stale_chassis_stand_in: true,
             epas_compute_budget_us: 20,
             chassis_compute_budget_us: 100,
             wakeup_vs_baseline_factor: 1.2,

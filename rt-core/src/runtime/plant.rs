@@ -17,8 +17,11 @@
 //! - EPAS tick `k = m n` first calls [`EpasStepper::on_boundary`] with the chassis payload
 //!   stamped `m` (read with zero-order hold on the grid, [`BusReader::read_at`]). When it is
 //!   missing the EPAS holds the last tie-rod force, counts a stale chassis step and, after
-//!   `runtime.chassis_stale_steps` consecutive ones, raises [`fault::CHASSIS_STALE`]; the fault
-//!   clears on the first fresh step. Step 0 uses the chassis' initial output (as offline).
+//!   `runtime.chassis_stale_steps` consecutive ones, raises [`fault::CHASSIS_STALE`]; from then
+//!   on (with `runtime.stale_chassis_stand_in`) it feels the held force plus the chassis'
+//!   steady-state rack-load gradient ([`RackLoadStandIn`]), so that a long outage does not let
+//!   the rack run off. The fault clears on the first fresh step. Step 0 uses the chassis'
+//!   initial output (as offline).
 //!
 //! # Missed periods
 //! The timer never fires a burst of ticks after an overrun: missed periods are skipped. The
@@ -44,7 +47,7 @@ use crate::bus::{
 };
 use crate::chassis::{Chassis, ChassisOutput};
 use crate::config::PlantConfig;
-use crate::cosim::{ChassisStepper, Coupling, EpasStepper};
+use crate::cosim::{ChassisStepper, Coupling, EpasStepper, RackLoadGradient, RackLoadStandIn};
 use crate::epas::EpasOutput;
 use crate::scenario::{DriverSample, Scenario};
 use std::path::PathBuf;
@@ -55,7 +58,7 @@ use std::time::{Duration, Instant};
 /// Fault bits of [`PlantStatusPayload::fault_bits`].
 pub mod fault {
     /// No fresh chassis state for `runtime.chassis_stale_steps` consecutive chassis steps; the
-    /// EPAS holds the last tie-rod force.
+    /// EPAS holds the last tie-rod force (plus the stand-in's rack-load gradient).
     pub const CHASSIS_STALE: u32 = 1 << 0;
     /// An EPAS output was non-finite or out of range and was clamped before publishing.
     pub const EPAS_CLAMPED: u32 = 1 << 1;
@@ -441,8 +444,10 @@ pub fn spawn_epas(
     let c = counters.clone();
     let setup = setup.clone();
     let period_ns = spec.period_ns;
+    // Tens of milliseconds of chassis pre-roll: here, before the loop's first deadline.
+    let gradient = RackLoadGradient::from_chassis(&setup.config.chassis);
     let (h, rx) = spawn_loop(spec, move |_status| {
-        epas_tick_fn(setup, c, grid_start, period_ns, observer)
+        epas_tick_fn(setup, c, grid_start, period_ns, gradient, observer)
     })?;
     Ok((h, rx, counters))
 }
@@ -452,6 +457,7 @@ fn epas_tick_fn(
     c: Arc<EpasCounters>,
     grid_start: u64,
     period_ns: u64,
+    gradient: RackLoadGradient,
     mut observer: Option<EpasObserver>,
 ) -> Result<impl FnMut(&Tick) -> Control, BusError> {
     let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("epas"))?;
@@ -467,6 +473,7 @@ fn epas_tick_fn(
     let dt2 = setup.dt2();
     let mut stepper = EpasStepper::new(&setup.config, setup.coupling, dt1, dt2);
     let initial_force = Chassis::new(&setup.config.chassis).output().tie_rod_force;
+    let use_stand_in = rt.stale_chassis_stand_in;
     let scenario = setup.scenario.clone();
     let scenario_steps = ((scenario.duration_s * 1e6 / rt.period_us as f64).round() as u64).max(1);
     let scenario_speed = scenario.vehicle_speed();
@@ -500,6 +507,7 @@ fn epas_tick_fn(
     let mut boundary_speed = payload.boundary_vehicle_speed;
     let mut boundary_x = payload.boundary_rack_position;
     let mut last_force = initial_force;
+    let mut stand_in = RackLoadStandIn::new(gradient, initial_force);
     let mut macro_energy = 0.0f64;
     let mut stale_consecutive = 0u64;
     let mut stale_total = 0u64;
@@ -586,6 +594,8 @@ fn epas_tick_fn(
                             residual_abs += r.abs();
                         }
                         last_force = force;
+                        // The chassis computed this force from the rack at the last boundary.
+                        stand_in.hold(force, boundary_x);
                         stale_consecutive = 0;
                         if faults & fault::CHASSIS_STALE != 0 {
                             faults &= !fault::CHASSIS_STALE;
@@ -593,9 +603,6 @@ fn epas_tick_fn(
                         }
                         c.fresh_chassis.fetch_add(1, Ordering::Relaxed);
                     } else {
-                        // Hold the last force; its residual is zero by construction (no
-                        // energy correction from a step that did not happen).
-                        stepper.on_boundary(last_force, macro_energy);
                         stale_total += 1;
                         stale_consecutive += 1;
                         stale_max = stale_max.max(stale_consecutive);
@@ -603,6 +610,15 @@ fn epas_tick_fn(
                             faults |= fault::CHASSIS_STALE;
                             c.stale_fault_raised.fetch_add(1, Ordering::Relaxed);
                         }
+                        // A late chassis: hold the last force. A missing one: the stand-in.
+                        if use_stand_in && faults & fault::CHASSIS_STALE != 0 {
+                            let mut f = false;
+                            last_force =
+                                clamp_sym(stand_in.force(boundary_x, speed), limits::FORCE, &mut f);
+                        }
+                        // Its residual is zero by construction (no energy correction from a
+                        // step that did not happen).
+                        stepper.on_boundary(last_force, macro_energy);
                     }
                 }
                 macro_energy = 0.0;

@@ -34,7 +34,7 @@ pub struct SoakArgs {
     #[arg(long, default_value = "2s")]
     pub period: String,
     /// Time the outputs have to come back after a fault ends.
-    #[arg(long, default_value = "2.5s")]
+    #[arg(long, default_value = "4s")]
     pub settle: String,
     /// Time before the first fault.
     #[arg(long, default_value = "8s")]
@@ -69,8 +69,9 @@ Fault SPEC: comma-separated KIND[ARG]@TIME, TIME from the start of the soak.
 Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
   --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
 Each fault needs its active time + settle + one period + 0.1 s before the next one (the next
-fault's reference period must be clean); the default schedule spreads every kind once over
---duration (at least about 53 s with the default 8 s warm-up, 2 s period and 2.5 s settle).";
+fault's reference period must be clean); the default schedule also leaves 2 s of slack per
+fault for the check to slide past a platform stall, and spreads every kind once over
+--duration (at least about 85 s with the default 8 s warm-up, 2 s period and 4 s settle).";
 
 fn dur(name: &str, s: &str) -> Result<std::time::Duration> {
     parse_duration(s).map_err(|e| anyhow!("--{name}: {e}"))

@@ -153,6 +153,9 @@ pub struct Timing {
     pub period: Duration,
     /// Time allowed after the fault's end before the outputs must be back.
     pub settle: Duration,
+    /// Room a schedule leaves after each check window: a platform stall inside it delays the
+    /// check (the window slides by up to this) instead of failing it.
+    pub slack: Duration,
     /// Gap between the reference window and the fault.
     pub margin: Duration,
     /// Time from the start before the first fault (start-up, link calibration, one reference
@@ -166,10 +169,15 @@ impl Default for Timing {
     fn default() -> Self {
         Self {
             period: Duration::from_secs(2),
-            // The steering's friction keeps a memory of a disturbance (stick at the sine's
-            // turning points) that decays over a couple of periods: measured 3 s after a 1 s
-            // torque cut 0.6 deg RMS, after 2 s 1.7 deg (tolerance ~1.9 deg).
-            settle: Duration::from_millis(2500),
+            // The default plant's free response after a disturbance is slow (the steering-yaw
+            // mode, then the friction's memory). Offline, same plant and sine, the fault at 8
+            // phases of the period (cargo run -p rt-core --example fault_recovery),
+            // worst SWA RMS against the fault-free run over a 2 s window starting 2.5 s / 4 s
+            // after the fault's end: cut 1 s 2.1 / 0.95 deg, chassis 500 ms 1.6 / 0.9 deg,
+            // cut 100 ms 0.4 / 0.4 deg, against a tolerance of about 1.9 deg. 4 s leaves half
+            // of it to the real-time run's own jitter.
+            settle: Duration::from_secs(4),
+            slack: Duration::from_secs(2),
             margin: Duration::from_millis(100),
             // From rest the plant needs a few periods to reach its periodic steady state (the
             // first reference period must be clean of that transient).
@@ -222,9 +230,10 @@ impl FaultEvent {
 }
 
 /// Time an event needs before the next one may start: active + settle + the check period +
-/// the next event's reference margin (the next reference period may overlap this check).
+/// the slack + the next event's reference margin (the next reference period may overlap this
+/// check).
 pub fn need(kind: &FaultKind, t: &Timing) -> Duration {
-    kind.active() + t.settle + t.period + t.margin
+    kind.active() + t.settle + t.period + t.slack + t.margin
 }
 
 /// Parses `100ms`, `1.5s`, `2m`, `1h`, `1m30s`, or a bare number of seconds.
@@ -533,9 +542,9 @@ mod tests {
     }
 
     #[test]
-    fn soak_schedule_default_fits_60s_and_passes_check() {
+    fn soak_schedule_default_fits_90s_and_passes_check() {
         let t = Timing::default();
-        let d = Duration::from_secs(60);
+        let d = Duration::from_secs(90);
         let s = FaultSchedule::default_for(d, &t).unwrap();
         assert_eq!(s.events.len(), 9);
         let names: std::collections::BTreeSet<&str> =
@@ -547,7 +556,7 @@ mod tests {
         let last = s.events.last().unwrap().windows(&t);
         assert!(last.check_end <= d && last.check_end > d - Duration::from_secs(3));
         // Too short a soak for the default schedule is an error that says why.
-        let e = FaultSchedule::default_for(Duration::from_secs(30), &t).unwrap_err();
+        let e = FaultSchedule::default_for(Duration::from_secs(60), &t).unwrap_err();
         assert!(e.contains("needs"), "{e}");
         // A long soak spreads the same faults over the whole run.
         let long = FaultSchedule::default_for(Duration::from_secs(1800), &t).unwrap();
@@ -560,9 +569,9 @@ mod tests {
         let t = Timing::default();
         let d = Duration::from_secs(60);
         // Second cut's reference period overlaps the first cut's settle time.
-        let s = FaultSchedule::parse("cut1s@10s,crc@15.5s").unwrap();
+        let s = FaultSchedule::parse("cut1s@10s,crc@17s").unwrap();
         assert!(s.check(d, &t).unwrap_err().contains("too soon"));
-        assert!(FaultSchedule::parse("cut1s@10s,crc@15.7s")
+        assert!(FaultSchedule::parse("cut1s@10s,crc@17.2s")
             .unwrap()
             .check(d, &t)
             .is_ok());
@@ -586,8 +595,8 @@ mod tests {
         };
         let w = e.windows(&t);
         assert_eq!(w.end, ms(11_000));
-        assert_eq!(w.check_start, ms(13_500));
-        assert_eq!(w.check_end, ms(15_500));
+        assert_eq!(w.check_start, ms(15_000));
+        assert_eq!(w.check_end, ms(17_000));
         assert_eq!((w.ref_start, w.ref_end), (ms(7_900), ms(9_900)));
         // A benign fault is checked from its start.
         let e = FaultEvent {
