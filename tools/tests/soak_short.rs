@@ -64,11 +64,26 @@ fn soak_short_every_fault_once_all_invariants_pass() {
         ["chassis", "counter", "crc", "cut", "dlc", "load", "range", "unknown"]
     );
     assert_eq!(faults.len(), 9);
+    // A platform stall inside a fault's span leaves it reported but not judged (the soak's
+    // "recovered" invariant fails when that is more than half of them).
+    let mut not_judged = 0;
     for f in faults {
         assert_ne!(f["detected"], false, "{} not detected", f["spec"]);
+        if !f["disturbed_by"].is_null() {
+            not_judged += 1;
+            eprintln!(
+                "soak_short: {} not judged: {}",
+                f["spec"], f["disturbed_by"]
+            );
+            continue;
+        }
         assert_eq!(f["counts_ok"], true, "{} miscounted: {f}", f["spec"]);
         assert_eq!(f["recovered"], true, "{} did not recover: {f}", f["spec"]);
     }
+    assert!(
+        2 * not_judged <= faults.len(),
+        "{not_judged} faults not judged"
+    );
     let mut failed = Vec::new();
     for i in j["invariants"].as_array().unwrap() {
         if i["pass"] == false {

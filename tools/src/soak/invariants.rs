@@ -361,6 +361,75 @@ pub struct EventResult {
     pub counts_ok: Option<bool>,
     pub diag_delta: [u64; 7],
     pub diag_expected: [u64; 7],
+    /// The platform stalled inside the event's span (its reference period to the end of its
+    /// check): what happened. Its recovery and counts are reported, not judged.
+    pub disturbed_by: Option<String>,
+}
+
+impl EventResult {
+    /// Judged and failed (detection, counts or recovery), the platform not to blame.
+    pub fn failed(&self) -> bool {
+        self.disturbed_by.is_none()
+            && (!self.recovered || self.detected == Some(false) || self.counts_ok != Some(true))
+    }
+}
+
+/// The simulator's stream as the wire showed it against the schedule.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct StreamGaps {
+    /// Scheduled cuts with their gap on the wire.
+    pub scheduled_seen: u64,
+    /// Gaps longer than the link timeout that no scheduled cut explains: the platform stalled
+    /// (the simulator emulator runs SCHED_FIFO; only the machine can silence it).
+    /// (start s from the soak's start, length ms).
+    pub unscheduled: Vec<(f64, f64)>,
+    /// Unscheduled gaps beyond the monitor's record (counted, without times).
+    pub unscheduled_unrecorded: u64,
+}
+
+impl StreamGaps {
+    /// Sorts the monitor's long gaps into scheduled cuts and platform stalls. A gap belongs to
+    /// a cut when its last frame before the silence is within 20 ms before the cut's injection
+    /// or inside the cut.
+    pub fn classify(
+        long_gaps: &[(u64, u64)],
+        recorded_total: u64,
+        t0_ns: u64,
+        injected: &[FaultEvent],
+    ) -> Self {
+        let mut g = StreamGaps::default();
+        let recorded = (recorded_total as usize).min(long_gaps.len());
+        for &(start, len) in &long_gaps[..recorded] {
+            let at = start.saturating_sub(t0_ns) as f64 * 1e-9;
+            let cut = injected.iter().any(|e| match e.kind {
+                FaultKind::Cut(d) => {
+                    let c = e.at.as_secs_f64();
+                    at >= c - 0.02 && at <= c + d.as_secs_f64()
+                }
+                _ => false,
+            });
+            if cut {
+                g.scheduled_seen += 1;
+            } else {
+                g.unscheduled.push((at, len as f64 / 1e6));
+            }
+        }
+        g.unscheduled_unrecorded = recorded_total.saturating_sub(recorded as u64);
+        g
+    }
+
+    /// All unscheduled gaps.
+    pub fn unscheduled_count(&self) -> u64 {
+        self.unscheduled.len() as u64 + self.unscheduled_unrecorded
+    }
+
+    /// The first platform stall inside `span` (s from the start), described.
+    pub fn within(&self, span: (f64, f64)) -> Option<String> {
+        self.unscheduled
+            .iter()
+            .find(|(at, len)| *at <= span.1 && at + len / 1e3 >= span.0)
+            .map(|(at, len)| format!("simulator silent {len:.0} ms at {at:.2} s (platform stall)"))
+    }
 }
 
 /// What [`judge_event`] looks at.
@@ -521,6 +590,7 @@ pub fn judge_event(
         counts_ok,
         diag_delta: delta,
         diag_expected: expected,
+        disturbed_by: None,
     }
 }
 
@@ -562,6 +632,8 @@ pub struct RunFacts {
     pub injected: InjectedCounts,
     /// Simulator send failures (loopback full or closed).
     pub sim_tx_errors: u64,
+    /// The simulator's stream gaps, scheduled and not.
+    pub gaps: StreamGaps,
     /// Receive errors of the link's transport.
     pub link_rx_errors: u64,
     pub events: Vec<EventResult>,
@@ -580,6 +652,18 @@ pub struct RunFacts {
     pub loops: Vec<LoopFacts>,
     pub baseline: BaselineFacts,
     pub wakeup_factor: f64,
+}
+
+fn stall_list(g: &StreamGaps) -> String {
+    if g.unscheduled.is_empty() {
+        return String::new();
+    }
+    let l: Vec<String> = g
+        .unscheduled
+        .iter()
+        .map(|(at, len)| format!("{len:.0} ms at {at:.2} s"))
+        .collect();
+    format!(": {}", l.join(", "))
 }
 
 fn us(ns: u64) -> String {
@@ -628,13 +712,14 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         && w.out_of_range == e.injected.range
         && w.counter_jumps == wire_jumps_expected
         && w.counter_skipped == e.lost_frames
-        && w.gaps_over_timeout == e.diag[0];
+        && f.gaps.scheduled_seen == e.diag[0];
     v.push(inv(
         "faults injected as scheduled",
         inj_ok,
         format!(
             "emulator {:?}; wire: bad crc {}, bad dlc {}, unknown {}, out of range {}, counter \
-             jumps {} ({} values), gaps > timeout {}; schedule {:?}",
+             jumps {} ({} values), gaps > timeout {} ({} scheduled cuts, {} platform stalls{}); \
+             schedule {:?}",
             f.injected,
             w.bad_crc,
             w.bad_dlc,
@@ -643,22 +728,32 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
             w.counter_jumps,
             w.counter_skipped,
             w.gaps_over_timeout,
+            f.gaps.scheduled_seen,
+            f.gaps.unscheduled_count(),
+            stall_list(&f.gaps),
             e.injected
         ),
     ));
 
     let got = b.diag_order();
-    let per_event_ok = f.events.iter().all(|r| r.counts_ok == Some(true));
-    let counted_ok = got == e.diag && b.lost_frames == e.lost_frames && b.repeated_frames == 0;
+    // The bridge must also have counted every link loss the platform caused (exactly what the
+    // wire showed).
+    let mut want = e.diag;
+    want[0] += f.gaps.unscheduled_count();
+    let per_event_ok = f
+        .events
+        .iter()
+        .all(|r| r.counts_ok == Some(true) || r.disturbed_by.is_some());
+    let counted_ok = got == want && b.lost_frames == e.lost_frames && b.repeated_frames == 0;
     let pairs: Vec<String> = DIAG_NAMES
         .iter()
-        .zip(got.iter().zip(e.diag.iter()))
+        .zip(got.iter().zip(want.iter()))
         .map(|(n, (g, x))| format!("{n} {g}/{x}"))
         .collect();
     let bad_events: Vec<&str> = f
         .events
         .iter()
-        .filter(|r| r.counts_ok != Some(true))
+        .filter(|r| r.counts_ok != Some(true) && r.disturbed_by.is_none())
         .map(|r| r.spec.as_str())
         .collect();
     v.push(inv(
@@ -710,10 +805,23 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         ),
     ));
 
+    // A stall inside an event's span (reference to check) makes its recovery unjudgeable:
+    // reported, not failed; but a platform that disturbs more than half the events leaves too
+    // little judged for a pass.
+    let disturbed: Vec<String> = f
+        .events
+        .iter()
+        .filter_map(|r| {
+            r.disturbed_by
+                .as_ref()
+                .map(|d| format!("{} ({d}; recovered {})", r.spec, r.recovered))
+        })
+        .collect();
+    let judged = f.events.len() - disturbed.len();
     let not_rec: Vec<String> = f
         .events
         .iter()
-        .filter(|r| !r.recovered)
+        .filter(|r| !r.recovered && r.disturbed_by.is_none())
         .map(|r| {
             format!(
                 "{} (cleared {}{}, SWA rms {:.2} deg vs {:.2}, {} samples)",
@@ -736,6 +844,7 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
     let worst_rms = f
         .events
         .iter()
+        .filter(|r| r.disturbed_by.is_none())
         .map(|r| (r.rms_deg / r.tol_deg.max(1e-9), r))
         .fold(None, |a: Option<(f64, &EventResult)>, x| match a {
             Some(a) if a.0 >= x.0 => Some(a),
@@ -743,11 +852,25 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         });
     v.push(inv(
         "recovered after every fault",
-        not_rec.is_empty(),
+        not_rec.is_empty() && 2 * judged >= f.events.len(),
         format!(
-            "{}/{} recovered (faults cleared, SWA within tolerance of the pre-fault period){}{}",
-            f.events.len() - not_rec.len(),
-            f.events.len(),
+            "{}/{} recovered (faults cleared, SWA within tolerance of the pre-fault period){}{}{}",
+            judged - not_rec.len(),
+            judged,
+            if disturbed.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; {} not judged, the platform stalled{}: {}",
+                    disturbed.len(),
+                    if 2 * judged < f.events.len() {
+                        " in more than half: too few judged"
+                    } else {
+                        ""
+                    },
+                    disturbed.join("; ")
+                )
+            },
             worst_rms
                 .map(|(_, r)| format!(
                     "; worst {}: rms {:.3} deg (max {:.2}) vs tolerance {:.2} deg",
@@ -1089,7 +1212,11 @@ mod tests {
                     diag_after: diag(15 * 1000 * MS, [1, 0, 0, 0, 0, 0, 0]),
                     slide_to: slide,
                 },
-                &Timing::default(),
+                // The windows below are worked out for a 2.5 s settle.
+                &Timing {
+                    settle: Duration::from_millis(2500),
+                    ..Timing::default()
+                },
                 &Tolerance::default(),
                 &LinkEnv::default(),
                 1,
@@ -1172,6 +1299,7 @@ mod tests {
                 ..Default::default()
             },
             sim_tx_errors: 0,
+            gaps: StreamGaps::default(),
             link_rx_errors: 0,
             events: vec![EventResult {
                 spec: "crcx5@10s".into(),
@@ -1197,6 +1325,7 @@ mod tests {
                 counts_ok: Some(true),
                 diag_delta: [0, 5, 1, 0, 0, 0, 5],
                 diag_expected: [0, 5, 1, 0, 0, 0, 5],
+                disturbed_by: None,
             }],
             rss: vec![(1.0, 30_000), (6.0, 40_000), (10.0, 40_100), (19.0, 40_050)],
             rss_from_s: 5.0,
@@ -1231,6 +1360,79 @@ mod tests {
         for i in &v {
             assert_eq!(i.pass, Some(true), "{}: {}", i.name, i.figure);
         }
+    }
+
+    #[test]
+    fn soak_stream_gaps_tell_cuts_from_platform_stalls() {
+        let t0 = 1_000_000_000;
+        let s = FaultSchedule::parse("cut1s@10s,crc@20s").unwrap();
+        let gaps = [
+            (t0 + 9_999_500_000, 1_000_500_000), // the cut: last frame 0.5 ms before it
+            (t0 + 15_000_000_000, 74_000_000),   // nothing scheduled: a stall
+            (0, 0),
+        ];
+        let g = StreamGaps::classify(&gaps[..2], 2, t0, &s.events);
+        assert_eq!(g.scheduled_seen, 1);
+        assert_eq!(g.unscheduled.len(), 1);
+        assert!(
+            (g.unscheduled[0].0 - 15.0).abs() < 1e-9 && (g.unscheduled[0].1 - 74.0).abs() < 1e-9
+        );
+        // One more gap than recorded: counted, without a time.
+        let g4 = StreamGaps::classify(&gaps, 3, t0, &s.events[..1]);
+        assert_eq!(
+            g4.unscheduled.len(),
+            2,
+            "the (0, 0) slot is a third gap's record"
+        );
+        let g4 = StreamGaps::classify(&gaps[..2], 3, t0, &s.events);
+        assert_eq!(g4.unscheduled_count(), 2);
+        // Spans that hold the stall name it; others do not.
+        assert!(g
+            .within((14.0, 15.01))
+            .unwrap()
+            .contains("74 ms at 15.00 s"));
+        assert!(
+            g.within((15.05, 20.0)).is_some(),
+            "overlaps its end (15.074 s)"
+        );
+        assert!(g.within((15.1, 20.0)).is_none());
+    }
+
+    #[test]
+    fn soak_invariants_platform_stall_is_reported_not_failed() {
+        let (mut f, e) = good_facts();
+        // The stall: one extra link-lost on the wire, counted by the bridge; the event in it
+        // not judged (even though it missed its tolerance), the other judged.
+        let judged_one = f.events[0].clone();
+        f.gaps.unscheduled.push((12.0, 74.0));
+        f.wire.gaps_over_timeout = 1;
+        f.bridge.link_lost_events = 1;
+        f.events[0].disturbed_by = Some("simulator silent 74 ms at 12.00 s".into());
+        f.events[0].recovered = false;
+        f.events[0].counts_ok = Some(false);
+        f.events.push(judged_one.clone());
+        let v = evaluate(&f, &e);
+        for i in &v {
+            assert_ne!(i.pass, Some(false), "{}: {}", i.name, i.figure);
+        }
+        // ... but only while at least half of the events are judged.
+        let mut g = f.clone();
+        g.events.push(f.events[0].clone());
+        let v = evaluate(&g, &e);
+        let rec = v.iter().find(|i| i.name.contains("recovered")).unwrap();
+        assert_eq!(rec.pass, Some(false), "{}", rec.figure);
+        assert!(rec.figure.contains("too few judged"), "{}", rec.figure);
+        // The bridge must have counted the stall's link loss too.
+        let mut h = f.clone();
+        h.bridge.link_lost_events = 0;
+        let v = evaluate(&h, &e);
+        assert_eq!(
+            v.iter()
+                .find(|i| i.name.contains("counted exactly"))
+                .unwrap()
+                .pass,
+            Some(false)
+        );
     }
 
     #[test]

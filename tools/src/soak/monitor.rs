@@ -118,6 +118,9 @@ impl OutputCheck {
     }
 }
 
+/// Long gaps the monitor records with their times (serde's array limit).
+pub const LONG_GAPS: usize = 32;
+
 /// What went on the wire from the simulator (counted exactly as the bridge should see it).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct WireCounts {
@@ -141,8 +144,9 @@ pub struct WireCounts {
     pub gaps_over_timeout: u64,
     /// Largest gap between valid DRIVER_TORQUE frames after the first, ns.
     pub max_gap_ns: u64,
-    /// (start, length) ns of the first gaps longer than the link timeout.
-    pub long_gaps: [(u64, u64); 8],
+    /// (start, length) ns of the first gaps longer than the link timeout (the scheduled cuts
+    /// and any the platform caused).
+    pub long_gaps: [(u64, u64); LONG_GAPS],
     /// Other inbound frames (VEHICLE_SPEED, ADAS_REQUEST).
     pub other_inbound: u64,
 }

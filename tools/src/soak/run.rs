@@ -21,7 +21,7 @@
 
 use super::invariants::{
     self, BaselineFacts, BridgeCounts, EventData, EventResult, InjectedCounts, LinkEnv, LoopFacts,
-    RunFacts, Tolerance,
+    RunFacts, StreamGaps, Tolerance,
 };
 use super::monitor::{Monitor, Tap};
 use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing, RANGE_RAW, UNKNOWN_ID};
@@ -614,12 +614,15 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             if let Err(e) = write_event_files(&opts.out, judged.len(), &ev, &t, t0, &swa) {
                 eprintln!("soak: writing the plot of {}: {e:#}", ev.kind);
             }
-            let r =
+            let mut r =
                 invariants::judge_event(&data, &t, &opts.tolerance, &env, run_mode.unwrap_or(0));
+            r.disturbed_by =
+                StreamGaps::classify(&m.wire.long_gaps, m.wire.gaps_over_timeout, t0, &injected)
+                    .within((w.ref_start.as_secs_f64(), slide_to.as_secs_f64()));
             drop(m);
             println!(
                 "soak: {} judged {}: detected {}, cleared {}, SWA rms {:.3} deg (tolerance {:.2}, \
-                 window {:.2}-{:.2} s{}), counts {}",
+                 window {:.2}-{:.2} s{}), counts {}{}",
                 fmt_t(Duration::from_nanos(now - t0)),
                 r.spec,
                 match r.detected {
@@ -641,6 +644,10 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                     Some(true) => "exact",
                     Some(false) => "WRONG",
                     None => "no PLANT_DIAG",
+                },
+                match &r.disturbed_by {
+                    Some(d) => format!(" - NOT JUDGED: {d}"),
+                    None => String::new(),
                 }
             );
             judged.push(r);
@@ -671,7 +678,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                 injected.len(),
                 opts.schedule.events.len(),
                 judged.len(),
-                judged.iter().filter(|r| !r.recovered || r.detected == Some(false) || r.counts_ok != Some(true)).count(),
+                judged.iter().filter(|r| r.failed()).count(),
                 m.last_swa.to_degrees(),
                 m.last_status.mode,
                 m.last_status.can_faults,
@@ -809,6 +816,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             cuts: inj.cuts,
         },
         sim_tx_errors: sim_summary.tx_errors,
+        gaps: StreamGaps::classify(&m.wire.long_gaps, m.wire.gaps_over_timeout, t0, &injected),
         link_rx_errors: link_report.rx_errors,
         events: judged.clone(),
         rss: rss.clone(),
