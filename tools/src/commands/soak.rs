@@ -70,8 +70,9 @@ Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
   --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
 Each fault needs its active time + settle + one period + 0.1 s before the next one (the next
 fault's reference period must be clean); the default schedule also leaves 2 s of slack per
-fault for the check to slide past a platform stall, and spreads every kind once over
---duration (at least about 85 s with the default 8 s warm-up, 2 s period and 4 s settle).";
+fault for the check to slide past a platform stall. The default schedule spreads every kind
+over --duration, as many whole rounds as fit (one round takes about 85 s with the default 8 s
+warm-up, 2 s period and 4 s settle; 30 minutes hold 18 rounds).";
 
 fn dur(name: &str, s: &str) -> Result<std::time::Duration> {
     parse_duration(s).map_err(|e| anyhow!("--{name}: {e}"))

@@ -389,10 +389,25 @@ impl FaultSchedule {
         Ok(Self { events })
     }
 
-    /// Every kind once ([`FaultKind::defaults`]), spread over `duration`: after the warm-up,
-    /// each event gets the time it needs ([`need`]) plus an equal share of the spare time.
+    /// Every kind ([`FaultKind::defaults`]), spread over `duration` after the warm-up, as many
+    /// whole rounds as fit (a 90 s soak: one round; 30 minutes: 18 rounds, 162 faults), each
+    /// fault with the time [`need`] says it takes. Too short a `duration` for one round is an
+    /// error that says how long is needed.
     pub fn default_for(duration: Duration, t: &Timing) -> Result<Self, String> {
-        Self::spread(FaultKind::defaults(), duration, t)
+        let one_round = FaultKind::defaults();
+        let round: Duration = one_round.iter().map(|k| need(k, t)).sum();
+        let rounds = if round.is_zero() {
+            1
+        } else {
+            (duration.saturating_sub(t.warmup).as_secs_f64() / round.as_secs_f64()).floor() as usize
+        };
+        let kinds = one_round
+            .iter()
+            .copied()
+            .cycle()
+            .take(one_round.len() * rounds.max(1))
+            .collect();
+        Self::spread(kinds, duration, t)
     }
 
     /// `kinds` in order, spread over `duration` as [`FaultSchedule::default_for`] does.
@@ -558,10 +573,13 @@ mod tests {
         // Too short a soak for the default schedule is an error that says why.
         let e = FaultSchedule::default_for(Duration::from_secs(60), &t).unwrap_err();
         assert!(e.contains("needs"), "{e}");
-        // A long soak spreads the same faults over the whole run.
+        // A long soak repeats the round as often as it fits, over the whole run.
         let long = FaultSchedule::default_for(Duration::from_secs(1800), &t).unwrap();
         long.check(Duration::from_secs(1800), &t).unwrap();
-        assert!(long.events[8].at > Duration::from_secs(1500));
+        assert_eq!(long.events.len() % 9, 0);
+        assert!(long.events.len() >= 9 * 15, "{} faults", long.events.len());
+        let last = long.events.last().unwrap().windows(&t);
+        assert!(last.check_end > Duration::from_secs(1780));
     }
 
     #[test]
