@@ -13,7 +13,7 @@ pub struct SoakArgs {
     /// Length of the soak: `60s`, `30m`, `2h`, `1m30s` (a bare number is seconds).
     #[arg(long, default_value = "60s")]
     pub duration: String,
-    /// Fault schedule `KIND[ARG]@TIME,...` (see below); `default`: every kind once, spread over
+    /// Fault schedule `KIND[ARG]@TIME,...` (see below); `default`: rounds of every kind, spread over
     /// the run; `none`: no faults.
     #[arg(long, default_value = "default")]
     pub faults: String,
