@@ -273,6 +273,9 @@ pub struct PlantConfig {
     pub chassis: crate::chassis::ChassisParams,
     /// Real-time runtime (`[runtime]`).
     pub runtime: crate::runtime::RuntimeParams,
+    /// CAN bridge timing and limits (`[can]`; the layout is the DBC's).
+    #[serde(default)]
+    pub can: crate::can_params::CanParams,
 }
 
 impl Validate for PlantConfig {
@@ -281,6 +284,7 @@ impl Validate for PlantConfig {
         self.controller.validate(&key(prefix, "controller"))?;
         self.chassis.validate(&key(prefix, "chassis"))?;
         self.runtime.validate(&key(prefix, "runtime"))?;
+        self.can.validate(&key(prefix, "can"))?;
         self.check_controller_calibration(prefix)
     }
 }

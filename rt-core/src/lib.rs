@@ -6,6 +6,7 @@
 //! runtime, the offline runner and the tests all drive the same model code.
 
 pub mod bus;
+pub mod can_params;
 pub mod chassis;
 pub mod config;
 pub mod cosim;

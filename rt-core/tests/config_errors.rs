@@ -112,3 +112,19 @@ fn controller_calibration_must_match_the_mechanics() {
     assert!(err.contains("controller.torsion_bar_stiffness"), "{err}");
     assert!(err.contains("epas.column.torsion_bar_stiffness"), "{err}");
 }
+
+#[test]
+fn can_section_values_name_their_key() {
+    let m = message(&["can.link_timeout_ms=0"]);
+    assert!(m.contains("can.link_timeout_ms"), "{m}");
+    let m = message(&["can.max_bus_load=1.5"]);
+    assert!(m.contains("can.max_bus_load"), "{m}");
+    let m = message(&["can.periods_ms.STEERING_STATE=-1"]);
+    assert!(m.contains("can.periods_ms.STEERING_STATE"), "{m}");
+    let m = message(&["can.bitrate_kbps=500"]);
+    assert!(m.contains("bitrate_kbps"), "{m}");
+    // Good overrides are applied.
+    let o = vec!["can.link_timeout_ms=80".to_string()];
+    let c = load::<PlantConfig>(None, &o).unwrap();
+    assert_eq!(c.can.link_timeout_ms, 80.0);
+}

@@ -133,8 +133,8 @@ fn torque_cut_deviation_decays_to_the_friction_memory() {
         torque_cut: Some(TorqueCut {
             start: 41.0,
             duration: 1.0,
-            link_timeout: 0.05,
-            fade: 0.1,
+            link_timeout: config.can.link_timeout_ms * 1e-3,
+            fade: config.can.fade_ms * 1e-3,
         }),
         ..OfflineFaults::default()
     };

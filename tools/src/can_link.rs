@@ -55,6 +55,7 @@ use rt_core::bus::{
     Bus, BusReader, BusWriter, ChassisStatePayload, DriverCommand, EpasStatePayload,
     PlantStatusPayload,
 };
+use rt_core::can_params::CanParams;
 use rt_core::config::PlantConfig;
 use rt_core::runtime::stats::{new_histogram, write_percentile_distribution};
 use rt_core::runtime::timer::{Clock, MonotonicClock};
@@ -367,7 +368,7 @@ pub fn start(
             })
         }
         Some(iface) => {
-            let bridge = new_bridge(&db)?;
+            let bridge = new_bridge(&db, &config.can)?;
             let ids: Vec<(u32, bool)> = bridge.inbound_ids().into_iter().flatten().collect();
             let port = SocketCanTransport::open(iface, RxFilter::Exact(&ids))
                 .with_context(|| format!("opening CAN interface {iface}"))?;
@@ -419,7 +420,7 @@ pub fn start_with(
     stop: Arc<AtomicBool>,
 ) -> Result<CanLink> {
     let db = options.database()?;
-    let bridge = new_bridge(&db)?;
+    let bridge = new_bridge(&db, &config.can)?;
     let replay = match &options.replay {
         Some(path) => {
             let records = candump::read_file(path)
@@ -514,8 +515,27 @@ pub fn start_with(
     })
 }
 
-fn new_bridge(db: &Database) -> Result<Bridge> {
-    Bridge::new(db, &BridgeConfig::default()).context("building the CAN bridge")
+fn new_bridge(db: &Database, can: &CanParams) -> Result<Bridge> {
+    Bridge::new(db, &bridge_config(can)).context("building the CAN bridge ([can] and the DBC)")
+}
+
+/// The bridge's configuration from the `[can]` section (validated: finite, in range).
+pub fn bridge_config(can: &CanParams) -> BridgeConfig {
+    let ms = |v: f64| Duration::from_secs_f64(v / 1e3);
+    BridgeConfig {
+        bitrate: (can.bitrate != 0).then_some(can.bitrate),
+        link_timeout: ms(can.link_timeout_ms),
+        fade_time: ms(can.fade_ms),
+        adas_timeout: ms(can.adas_timeout_ms),
+        speed_timeout: ms(can.speed_timeout_ms),
+        periods: can
+            .periods_ms
+            .iter()
+            .map(|(name, v)| (name.clone(), ms(*v)))
+            .collect(),
+        max_bus_load: can.max_bus_load,
+        ..BridgeConfig::default()
+    }
 }
 
 // ------------------------------------------------------------------ recording

@@ -510,3 +510,60 @@ fn bad_iface_and_missing_source_are_errors() {
         .expect("a missing interface must fail");
     assert!(format!("{e:#}").contains("nosuchcan7"), "{e:#}");
 }
+
+#[test]
+fn can_section_sets_the_link_timeout_and_refuses_an_overloaded_bus() {
+    // A 20 ms link timeout from [can]: link-lost after about 20 ms, not 50.
+    let p = prefix("cancfg");
+    let epas = FakeEpas::start(&p);
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut cfg = config();
+    cfg.can.link_timeout_ms = 20.0;
+    let (link, sim) =
+        can_link::start_loopback(&cfg, &p, &CanOptions::default(), stop.clone()).unwrap();
+    let bus = Bus::with_node_name(&p, "test").unwrap();
+    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut dcfg = DriveConfig::new(constant(1.0));
+    dcfg.duration = Some(Duration::from_millis(600));
+    let emu = DriveEmulator::new(&db(), sim, dcfg, "loopback").unwrap();
+    let faults = emu.faults();
+    let drive = emu.spawn(stop.clone()).unwrap();
+    wait_for(Duration::from_secs(1), || {
+        ((cmd.read().steering_torque - 1.0).abs() < 1e-9).then_some(())
+    })
+    .expect("torque on the bus");
+    std::thread::sleep(Duration::from_millis(50));
+    let cut = Instant::now();
+    faults.cut_torque(Duration::from_millis(200));
+    let lost = wait_for(Duration::from_millis(200), || {
+        (cmd.read().link_lost == 1).then(Instant::now)
+    })
+    .expect("link-lost never raised");
+    let after = lost - cut;
+    assert!(
+        after >= Duration::from_millis(18) && after <= Duration::from_millis(21 + 15),
+        "link-lost after {after:?} with a 20 ms timeout"
+    );
+    drive.join().unwrap();
+    stop.store(true, Ordering::Release);
+    link.join().unwrap();
+    epas.stop();
+
+    // STEERING_STATE every 0.1 ms is far above 80 % of 1 Mbit/s: refused, and the error says so.
+    let mut cfg = config();
+    cfg.can.periods_ms.insert("STEERING_STATE".into(), 0.1);
+    let stop = Arc::new(AtomicBool::new(false));
+    let e = can_link::start_loopback(&cfg, &prefix("canload"), &CanOptions::default(), stop)
+        .err()
+        .expect("an overloaded bus must be refused");
+    let m = format!("{e:#}");
+    assert!(m.contains("bus load") && m.contains("[can]"), "{m}");
+    // A period for a message the DBC lacks names it.
+    let mut cfg = config();
+    cfg.can.periods_ms.insert("NO_SUCH_MSG".into(), 10.0);
+    let stop = Arc::new(AtomicBool::new(false));
+    let e = can_link::start_loopback(&cfg, &prefix("canname"), &CanOptions::default(), stop)
+        .err()
+        .expect("an unknown message must be refused");
+    assert!(format!("{e:#}").contains("NO_SUCH_MSG"), "{e:#}");
+}

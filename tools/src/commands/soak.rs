@@ -72,7 +72,7 @@ Each fault needs its active time + settle + one period + 0.1 s before the next o
 fault's reference period must be clean); the default schedule also leaves 2 s of slack per
 fault for the check to slide past a platform stall. The default schedule spreads every kind
 over --duration, as many whole rounds as fit (one round takes about 85 s with the default 8 s
-warm-up, 2 s period and 4 s settle; 30 minutes hold 18 rounds).";
+warm-up, 2 s period and 4 s settle; 30 minutes hold 23 rounds, 207 faults).";
 
 fn dur(name: &str, s: &str) -> Result<std::time::Duration> {
     parse_duration(s).map_err(|e| anyhow!("--{name}: {e}"))

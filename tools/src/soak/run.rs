@@ -383,7 +383,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let platform = PlatformFacts::detect();
     let loopback = opts.can == LOOPBACK;
     let env = LinkEnv {
-        link_timeout: io_can::BridgeConfig::default().link_timeout,
+        link_timeout: can_link::bridge_config(&config.can).link_timeout,
         unknown_filtered: !loopback,
     };
     let comment = format!(

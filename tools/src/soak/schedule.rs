@@ -390,7 +390,7 @@ impl FaultSchedule {
     }
 
     /// Every kind ([`FaultKind::defaults`]), spread over `duration` after the warm-up, as many
-    /// whole rounds as fit (a 90 s soak: one round; 30 minutes: 18 rounds, 162 faults), each
+    /// whole rounds as fit (a 90 s soak: one round; 30 minutes: 23 rounds, 207 faults), each
     /// fault with the time [`need`] says it takes. Too short a `duration` for one round is an
     /// error that says how long is needed.
     pub fn default_for(duration: Duration, t: &Timing) -> Result<Self, String> {
