@@ -52,13 +52,23 @@ impl Drop for Recorder {
     }
 }
 
-fn recorder(capacity: usize) -> (EpasObserver, Receiver<Vec<Record>>) {
+/// Records every step; with `stall`, the EPAS thread sleeps `stall.1` after step `stall.0`
+/// (a platform stall, injected).
+fn recorder(
+    capacity: usize,
+    stall: Option<(u64, Duration)>,
+) -> (EpasObserver, Receiver<Vec<Record>>) {
     let (tx, rx) = channel();
     let mut r = Recorder {
         buf: Vec::with_capacity(capacity),
         tx,
     };
     let obs: EpasObserver = Box::new(move |stamp: u64, o: &EpasOutput| {
+        if let Some((at, d)) = stall {
+            if stamp == at {
+                std::thread::sleep(d);
+            }
+        }
         if r.buf.len() < r.buf.capacity() {
             r.buf
                 .push((stamp, o.swa.to_bits(), o.rack_velocity.to_bits()));
@@ -67,14 +77,18 @@ fn recorder(capacity: usize) -> (EpasObserver, Receiver<Vec<Record>>) {
     (obs, rx)
 }
 
-fn rt_run(coupling: Coupling, seconds: f64) -> (PlantRunReport, Vec<Record>) {
+fn rt_run(
+    coupling: Coupling,
+    seconds: f64,
+    stall: Option<(u64, Duration)>,
+) -> (PlantRunReport, Vec<Record>) {
     let config = PlantConfig::embedded_default();
     let scenario = Scenario::resolve("sine").unwrap();
     let mut setup = PlantSetup::new(config, scenario);
     setup.coupling = coupling;
     setup.bus_prefix = prefix(&format!("exact-{}", coupling.name()));
     let mut opts = PlantRunOptions::new(setup, Duration::from_secs_f64(seconds));
-    let (obs, rx) = recorder(10_000);
+    let (obs, rx) = recorder(10_000, stall);
     opts.observer = Some(obs);
     let report = run_plant(opts).expect("plant run");
     let rec = rx.recv_timeout(Duration::from_secs(5)).expect("recording");
@@ -82,6 +96,10 @@ fn rt_run(coupling: Coupling, seconds: f64) -> (PlantRunReport, Vec<Record>) {
 }
 
 fn check_bit_exact(coupling: Coupling) {
+    check_bit_exact_with(coupling, None);
+}
+
+fn check_bit_exact_with(coupling: Coupling, stall: Option<(u64, Duration)>) {
     let _g = lock();
     let config = PlantConfig::embedded_default();
     let scenario = Scenario::resolve("sine").unwrap();
@@ -90,7 +108,7 @@ fn check_bit_exact(coupling: Coupling) {
     assert!(!offline.diverged);
     let mut last = String::new();
     for attempt in 1..=3 {
-        let (r, rec) = rt_run(coupling, 2.0);
+        let (r, rec) = rt_run(coupling, 2.0, stall);
         assert!(r.allocator_installed);
         assert_eq!(
             r.rt_allocations, 0,
@@ -143,6 +161,13 @@ fn check_bit_exact(coupling: Coupling) {
             e.energy_residual_j,
             offline.energy_residual
         );
+        if let Some((_, d)) = stall {
+            // The stall happened: the EPAS skipped its periods and caught its model up, the
+            // chassis computed the steps it missed from the EPAS's boundary history.
+            let periods = d.as_millis() as u64 * 1000 / config.runtime.period_us;
+            assert!(eo.skipped + 2 >= periods, "{missed}");
+            assert!(c.catch_up_steps >= 1, "the chassis never caught up: {c:?}");
+        }
         return;
     }
     panic!(
@@ -154,6 +179,17 @@ fn check_bit_exact(coupling: Coupling) {
 #[test]
 fn plant_rt_bit_exact_zoh() {
     check_bit_exact(Coupling::ZeroOrderHold);
+}
+
+#[test]
+fn plant_rt_bit_exact_through_a_25_ms_stall() {
+    // The EPAS thread stalls for 25 ms (2.5 chassis steps) after step 1003: it catches its
+    // model up, the chassis finds the boundaries it missed in the EPAS's history, and the EPAS
+    // waits for the chassis' late steps instead of holding a force: still the offline run.
+    check_bit_exact_with(
+        Coupling::ZeroOrderHold,
+        Some((1003, Duration::from_millis(25))),
+    );
 }
 
 #[test]
@@ -182,6 +218,71 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
         assert!(std::time::Instant::now() < end, "timed out waiting: {what}");
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+#[test]
+fn plant_rt_chassis_follows_an_epas_restarted_on_a_new_grid() {
+    let _g = lock();
+    let config = PlantConfig::embedded_default();
+    let scenario = Scenario::resolve("sine").unwrap();
+    let mut setup = PlantSetup::new(config.clone(), scenario);
+    setup.bus_prefix = prefix("follow");
+    let grid = monotonic_now_ns() + 150_000_000;
+    let mut espec = config.runtime.epas_loop_spec();
+    espec.start_at_ns = Some(grid);
+    let (epas, _erx, ec) = spawn_epas(&setup, espec, None).unwrap();
+    let (ch, _crx, cc) = spawn_chassis(
+        &setup,
+        config.runtime.chassis_loop_spec(),
+        ChassisStart::at_grid(grid),
+    )
+    .unwrap();
+    wait_until("30 fresh chassis steps", Duration::from_secs(5), || {
+        ec.fresh_chassis.load(Ordering::Relaxed) >= 30
+    });
+    assert_eq!(
+        cc.rejoins.load(Ordering::Relaxed),
+        0,
+        "no rejoin on its own grid"
+    );
+
+    // The EPAS stops; a new one starts on a grid of another phase (3.7 ms off the old one's
+    // 10 ms chassis grid), as a restarted EPAS process does.
+    epas.request_stop();
+    let e1 = epas.join().unwrap();
+    let grid2 = monotonic_now_ns() + 100_000_000 + 3_700_000;
+    assert_ne!((grid2 - grid) % config.runtime.chassis_period_ns(), 0);
+    let mut espec2 = config.runtime.epas_loop_spec();
+    espec2.start_at_ns = Some(grid2);
+    let (epas2, _erx2, ec2) = spawn_epas(&setup, espec2, None).unwrap();
+    wait_until(
+        "the chassis follows the new grid",
+        Duration::from_secs(3),
+        || cc.rejoins.load(Ordering::Relaxed) == 1,
+    );
+    wait_until(
+        "fresh chassis steps on the new EPAS",
+        Duration::from_secs(3),
+        || ec2.fresh_chassis.load(Ordering::Relaxed) >= 50,
+    );
+    let stale = || ec2.fault_bits.load(Ordering::Relaxed) & fault::CHASSIS_STALE as u64 != 0;
+    assert!(!stale(), "the new EPAS has its chassis");
+    // The chassis' steps are those of the new grid (which starts at step 0): its newest stamp
+    // is the new grid's current step, far below the old grid's.
+    let stamp = cc.model_step.load(Ordering::Relaxed);
+    let elapsed_steps = (monotonic_now_ns() - grid2) / config.runtime.chassis_period_ns();
+    assert!(
+        stamp >= 50 && stamp <= elapsed_steps + 1,
+        "stamp {stamp} vs {elapsed_steps} steps of the new grid"
+    );
+    assert_eq!(cc.rejoins.load(Ordering::Relaxed), 1);
+    ch.request_stop();
+    epas2.request_stop();
+    let c = ch.join().unwrap();
+    let e2 = epas2.join().unwrap();
+    // Following the new grid allocated nothing in the loop.
+    assert_eq!(c.rt_allocations, 0);
+    assert_eq!(e1.rt_allocations + e2.rt_allocations, 0);
 }
 
 #[test]

@@ -246,14 +246,57 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
     assert!(!stale(&after), "\n{}", logs(&dir));
     assert_eq!(after.stale_chassis_steps, 0);
 
-    signal(&ch_b, "-TERM");
+    // The EPAS stops; chassis B keeps running and follows the EPAS that starts next, on its
+    // own (new) grid.
     signal(&epas, "-TERM");
-    let sb = wait_exit(&mut ch_b, Duration::from_secs(10));
     let se = wait_exit(&mut epas, Duration::from_secs(10));
+    assert!(se.success(), "{se:?}\n{}", logs(&dir));
+    let e2json = dir.join("epas2.json");
+    let mut epas2 = spawn(
+        &[
+            "run",
+            "--role",
+            "epas",
+            "--duration",
+            "60",
+            "--json",
+            e2json.to_str().unwrap(),
+            "--out",
+            dir.join("epas2-out").to_str().unwrap(),
+            "--bus-prefix",
+            &p,
+        ],
+        &dir.join("epas2"),
+    );
+    let old_grid = after.grid_start_ns;
+    wait_for(
+        "the new EPAS has its chassis",
+        Duration::from_secs(10),
+        || {
+            let s = status.read();
+            s.grid_start_ns != old_grid && s.mode == 1 && !stale(&s) && s.step > 500
+        },
+    );
+    signal(&ch_b, "-TERM");
+    signal(&epas2, "-TERM");
+    let sb = wait_exit(&mut ch_b, Duration::from_secs(10));
+    let se2 = wait_exit(&mut epas2, Duration::from_secs(10));
     assert!(
-        sb.success() && se.success(),
-        "{sb:?} {se:?}\n{}",
+        sb.success() && se2.success(),
+        "{sb:?} {se2:?}\n{}",
         logs(&dir)
+    );
+    let j2 = read_json(&e2json);
+    assert_eq!(
+        j2["plant"]["epas"]["fault_bits"].as_u64().unwrap() & fault::CHASSIS_STALE as u64,
+        0,
+        "{}",
+        j2["plant"]
+    );
+    let out_b = std::fs::read_to_string(dir.join("chassis-b.out")).unwrap();
+    assert!(
+        out_b.contains("followed 1 EPAS restart(s)"),
+        "chassis B did not follow the new EPAS:\n{out_b}"
     );
     let j = read_json(&ejson);
     let plant = &j["plant"]["epas"];
@@ -271,7 +314,6 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
     );
     assert_eq!(j["rt_allocations"], 0);
     assert_eq!(j["chassis"]["present"], false);
-    let out_b = std::fs::read_to_string(dir.join("chassis-b.out")).unwrap();
     let first: u64 = out_b
         .lines()
         .find_map(|l| l.strip_prefix("chassis plant: first step "))

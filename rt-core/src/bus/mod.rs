@@ -34,7 +34,8 @@
 pub mod payload;
 
 pub use payload::{
-    BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload,
+    BoundaryValue, BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload,
+    PlantStatusPayload, HISTORY,
 };
 
 use iceoryx2::node::{NodeState, NodeView};

@@ -37,6 +37,29 @@ macro_rules! payload {
     };
 }
 
+/// Macro steps kept in the EPAS and chassis payloads' histories, newest first: a loop that was
+/// stalled catches up from them instead of losing the steps it missed (8 chassis steps: 80 ms
+/// at the default 10 ms).
+pub const HISTORY: usize = 8;
+
+/// Shifts `a` one place to the back (the oldest falls out) and puts `v` in front.
+#[inline]
+fn push_front<T: Copy>(a: &mut [T; HISTORY], v: T) {
+    a.copy_within(0..HISTORY - 1, 1);
+    a[0] = v;
+}
+
+/// An EPAS macro-step boundary as the chassis needs it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BoundaryValue {
+    /// Rack velocity, m/s.
+    pub rack_velocity: f64,
+    /// Vehicle speed, m/s.
+    pub vehicle_speed: f64,
+    /// Rack position, m.
+    pub rack_position: f64,
+}
+
 /// What the simulator (driver) commands: from CAN or a built-in scenario.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("steerplant::DriverCommand")]
@@ -113,8 +136,62 @@ pub struct EpasStatePayload {
     pub boundary_rack_position: f64,
     /// Bit 0: a published value was non-finite or out of its physical range and was clamped.
     pub flags: u64,
+    /// Valid entries of the boundary history (0..=[`HISTORY`]).
+    pub history_len: u64,
+    /// The last boundaries, newest first (entry 0 is `boundary_step`'s): steps, rack
+    /// velocities (m/s), vehicle speeds (m/s), rack positions (m).
+    pub history_step: [u64; HISTORY],
+    pub history_rack_velocity: [f64; HISTORY],
+    pub history_vehicle_speed: [f64; HISTORY],
+    pub history_rack_position: [f64; HISTORY],
 }
 payload!(EpasStatePayload, "epas_state");
+
+impl EpasStatePayload {
+    /// Records a new boundary (also as `boundary_*`); the oldest history entry falls out.
+    pub fn push_boundary(&mut self, step: u64, value: BoundaryValue) {
+        self.boundary_step = step;
+        self.boundary_rack_velocity = value.rack_velocity;
+        self.boundary_vehicle_speed = value.vehicle_speed;
+        self.boundary_rack_position = value.rack_position;
+        push_front(&mut self.history_step, step);
+        push_front(&mut self.history_rack_velocity, value.rack_velocity);
+        push_front(&mut self.history_vehicle_speed, value.vehicle_speed);
+        push_front(&mut self.history_rack_position, value.rack_position);
+        self.history_len = (self.history_len + 1).min(HISTORY as u64);
+    }
+
+    /// Copies the boundary fields and the history from `from`.
+    pub fn copy_boundaries_from(&mut self, from: &EpasStatePayload) {
+        self.boundary_step = from.boundary_step;
+        self.boundary_rack_velocity = from.boundary_rack_velocity;
+        self.boundary_vehicle_speed = from.boundary_vehicle_speed;
+        self.boundary_rack_position = from.boundary_rack_position;
+        self.history_len = from.history_len;
+        self.history_step = from.history_step;
+        self.history_rack_velocity = from.history_rack_velocity;
+        self.history_vehicle_speed = from.history_vehicle_speed;
+        self.history_rack_position = from.history_rack_position;
+    }
+
+    /// The boundary of EPAS step `step`, if it is still in the history.
+    pub fn boundary_at(&self, step: u64) -> Option<BoundaryValue> {
+        let len = (self.history_len as usize).min(HISTORY);
+        (0..len)
+            .find(|&i| self.history_step[i] == step)
+            .map(|i| BoundaryValue {
+                rack_velocity: self.history_rack_velocity[i],
+                vehicle_speed: self.history_vehicle_speed[i],
+                rack_position: self.history_rack_position[i],
+            })
+    }
+
+    /// The oldest boundary step still in the history.
+    pub fn oldest_boundary(&self) -> Option<u64> {
+        let len = (self.history_len as usize).min(HISTORY);
+        len.checked_sub(1).map(|i| self.history_step[i])
+    }
+}
 
 /// Reduced-chassis output of one chassis step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -152,8 +229,38 @@ pub struct ChassisStatePayload {
     pub lost_steps: u64,
     /// Bit 0: a published value was non-finite or out of range and was clamped.
     pub flags: u64,
+    /// Valid entries of the step history (0..=[`HISTORY`]).
+    pub history_len: u64,
+    /// The last chassis steps, newest first (entry 0 is `step`'s): stamps, tie-rod forces (N),
+    /// power-bond energies (J).
+    pub history_step: [u64; HISTORY],
+    pub history_tie_rod_force: [f64; HISTORY],
+    pub history_energy: [f64; HISTORY],
 }
 payload!(ChassisStatePayload, "chassis_state");
+
+impl ChassisStatePayload {
+    /// Records this payload's own step, force and energy as the newest history entry, after
+    /// the history of `previous` (the last payload published).
+    pub fn extend_history(&mut self, previous: &ChassisStatePayload) {
+        self.history_len = previous.history_len;
+        self.history_step = previous.history_step;
+        self.history_tie_rod_force = previous.history_tie_rod_force;
+        self.history_energy = previous.history_energy;
+        push_front(&mut self.history_step, self.step);
+        push_front(&mut self.history_tie_rod_force, self.tie_rod_force);
+        push_front(&mut self.history_energy, self.power_bond_energy);
+        self.history_len = (self.history_len + 1).min(HISTORY as u64);
+    }
+
+    /// (tie-rod force, energy) of the step stamped `step`, if it is still in the history.
+    pub fn state_at(&self, step: u64) -> Option<(f64, f64)> {
+        let len = (self.history_len as usize).min(HISTORY);
+        (0..len)
+            .find(|&i| self.history_step[i] == step)
+            .map(|i| (self.history_tie_rod_force[i], self.history_energy[i]))
+    }
+}
 
 /// Plant health, written by the EPAS loop.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]

@@ -90,6 +90,13 @@ impl Chassis {
         c
     }
 
+    /// Back at rest on the straight line, as [`Chassis::new`] builds it, without allocating.
+    pub fn reset_to_rest(&mut self) {
+        self.x = ChassisVector::zeros();
+        self.last_input = ChassisInput::default();
+        self.at_x = self.eval(&self.x, &self.last_input);
+    }
+
     /// The parameters the chassis was built from.
     pub fn params(&self) -> &ChassisParams {
         &self.p

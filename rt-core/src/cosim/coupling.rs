@@ -87,6 +87,11 @@ pub struct CouplingPredictor {
 }
 
 impl CouplingPredictor {
+    /// Forgets every received value (as new), e.g. when its model restarts.
+    pub fn reset(&mut self) {
+        *self = Self::new(self.coupling, self.macro_step);
+    }
+
     pub fn new(coupling: Coupling, macro_step: f64) -> Self {
         Self {
             coupling,

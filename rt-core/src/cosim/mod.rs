@@ -299,6 +299,13 @@ impl ChassisStepper {
         (out, energy)
     }
 
+    /// Back to the state [`ChassisStepper::new`] builds (chassis at rest, nothing received),
+    /// without allocating: a chassis restarting inside a running loop.
+    pub fn restart_from_rest(&mut self) {
+        self.chassis.reset_to_rest();
+        self.rack_velocity.reset();
+    }
+
     /// Sets the chassis' integrated rack position to `x` (m), e.g. the EPAS's absolute position
     /// when a chassis joins a running plant.
     pub fn resync_rack_position(&mut self, x: f64) {

@@ -46,6 +46,9 @@ pub enum Control {
     Continue,
     /// Stop after this tick.
     Stop,
+    /// Continue on another grid: the next tick is step `first_step` at `start_ns` (monotonic),
+    /// e.g. a chassis following an EPAS that restarted. The loop's statistics carry on.
+    Rejoin { start_ns: u64, first_step: u64 },
 }
 
 /// A periodic loop's configuration.
@@ -194,6 +197,18 @@ where
             if n == spec.warmup_ticks.max(1) {
                 alloc_base = Some(alloc::thread_allocations());
                 alloc::mark_rt_thread(true);
+            }
+            if let Control::Rejoin {
+                start_ns,
+                first_step,
+            } = ctl
+            {
+                timer = PeriodicTimer::starting_at_step(
+                    MonotonicClock,
+                    spec.period_ns,
+                    start_ns,
+                    first_step,
+                );
             }
             if ctl == Control::Stop || (spec.max_ticks > 0 && n >= spec.max_ticks) {
                 break;

@@ -8,20 +8,25 @@
 //! chassis step `j` at `grid_start + j dt2`, `dt2 = n dt1`.
 //! - EPAS tick `k` computes state `k -> k+1` with the driver input sampled at `t = k dt1` and
 //!   publishes [`EpasStatePayload`] stamped `k+1`. When `k+1` is a macro boundary (a multiple of
-//!   `n`) the payload also records `boundary_step = k+1` and that state's rack velocity and
-//!   speed, carried unchanged until the next boundary: the chassis reads exactly the value of its
-//!   boundary even when the EPAS has already published the next ticks.
+//!   `n`) the payload also records `boundary_step = k+1` and that state's rack velocity, speed
+//!   and position, carried until the next boundary, plus the last [`HISTORY`] boundaries: the
+//!   chassis reads exactly the value of its boundary even when the EPAS has already published
+//!   the next ticks, and a chassis that was late computes the steps it missed from the history.
 //! - Chassis step `j` reads the boundary value of EPAS step `j n`, runs
 //!   [`ChassisStepper::macro_step`] and publishes [`ChassisStatePayload`] stamped `j+1` with the
-//!   power-bond energy it took in.
-//! - EPAS tick `k = m n` first calls [`EpasStepper::on_boundary`] with the chassis payload
-//!   stamped `m` (read with zero-order hold on the grid, [`BusReader::read_at`]). When it is
-//!   missing the EPAS holds the last tie-rod force, counts a stale chassis step and, after
-//!   `runtime.chassis_stale_steps` consecutive ones, raises [`fault::CHASSIS_STALE`]; from then
-//!   on (with `runtime.stale_chassis_stand_in`) it feels the held force plus the chassis'
-//!   steady-state rack-load gradient ([`RackLoadStandIn`]), so that a long outage does not let
-//!   the rack run off. The fault clears on the first fresh step. Step 0 uses the chassis'
-//!   initial output (as offline).
+//!   power-bond energy it took in (and its own last [`HISTORY`] steps).
+//! - EPAS tick `k = m n` first calls [`EpasStepper::on_boundary`] with the chassis state
+//!   stamped `m` (the newest payload or its history). When it is missing but the chassis was
+//!   fresh at the last boundary, the chassis is late (stalled, or catching up after a stall of
+//!   the EPAS): the EPAS waits for it, its model lagging ([`fault::MODEL_LAG`]), for up to
+//!   `runtime.chassis_stale_steps` chassis periods, so a stall shorter than that still gives
+//!   the offline trajectory. Then, or when the chassis was already stale, the EPAS holds the
+//!   last tie-rod force, counts a stale chassis step and, after
+//!   `runtime.chassis_stale_steps` consecutive ones, raises
+//!   [`fault::CHASSIS_STALE`]; from then on (with `runtime.stale_chassis_stand_in`) it feels the
+//!   held force plus the chassis' steady-state rack-load gradient ([`RackLoadStandIn`]), so that
+//!   a long outage does not let the rack run off. The fault clears on the first fresh step.
+//!   Step 0 uses the chassis' initial output (as offline).
 //!
 //! # Missed periods
 //! The timer never fires a burst of ticks after an overrun: missed periods are skipped. The
@@ -42,8 +47,10 @@ use super::reporter::{spawn_reporter, LoopReport, ReporterConfig};
 use super::stats::StatsReceiver;
 use super::timer::{monotonic_now_ns, Tick};
 use super::{alloc, signal};
+use crate::bus::HISTORY;
 use crate::bus::{
-    Bus, BusError, ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload,
+    BoundaryValue, Bus, BusError, ChassisStatePayload, DriverCommand, EpasStatePayload,
+    PlantStatusPayload,
 };
 use crate::chassis::{Chassis, ChassisOutput};
 use crate::config::PlantConfig;
@@ -300,6 +307,10 @@ pub struct ChassisCounters {
     pub clamped: AtomicU64,
     /// Timer overruns seen by the closure.
     pub overruns: AtomicU64,
+    /// Times the loop followed an EPAS that restarted on a new grid.
+    pub rejoins: AtomicU64,
+    /// Steps computed late, from the EPAS's boundary history, after a stall.
+    pub catch_up_steps: AtomicU64,
 }
 
 /// A snapshot of [`ChassisCounters`].
@@ -312,6 +323,8 @@ pub struct ChassisPlantSummary {
     pub lost_steps: u64,
     pub wait_ns: u64,
     pub clamped: u64,
+    pub rejoins: u64,
+    pub catch_up_steps: u64,
 }
 
 impl ChassisCounters {
@@ -326,6 +339,8 @@ impl ChassisCounters {
             lost_steps: l(&self.lost_steps),
             wait_ns: l(&self.wait_ns),
             clamped: l(&self.clamped),
+            rejoins: l(&self.rejoins),
+            catch_up_steps: l(&self.catch_up_steps),
         }
     }
 }
@@ -397,6 +412,7 @@ fn epas_payload(
         boundary_vehicle_speed: 0.0,
         boundary_rack_position: 0.0,
         flags: 0,
+        ..EpasStatePayload::default()
     }
 }
 
@@ -424,6 +440,7 @@ fn chassis_payload(
         overruns: 0,
         lost_steps: 0,
         flags: 0,
+        ..ChassisStatePayload::default()
     }
 }
 
@@ -463,7 +480,7 @@ fn epas_tick_fn(
     let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("epas"))?;
     let mut state_w = bus.writer::<EpasStatePayload>()?;
     let mut status_w = bus.writer::<PlantStatusPayload>()?;
-    let mut chassis_r = bus.reader::<ChassisStatePayload>()?;
+    let chassis_r = bus.reader::<ChassisStatePayload>()?;
     let driver_r = bus.reader::<DriverCommand>()?;
 
     let rt = &setup.config.runtime;
@@ -484,10 +501,17 @@ fn epas_tick_fn(
     let out0 = stepper.output();
     let mut clamped = false;
     let mut payload = epas_payload(0, &out0, 0.0, scenario_speed, &mut clamped);
-    payload.boundary_step = 0;
-    payload.boundary_rack_velocity = payload.rack_velocity;
-    payload.boundary_vehicle_speed = payload.vehicle_speed;
-    payload.boundary_rack_position = payload.rack_position;
+    // The boundaries published with every state (the newest and a short history).
+    let mut boundaries = EpasStatePayload::default();
+    boundaries.push_boundary(
+        0,
+        BoundaryValue {
+            rack_velocity: payload.rack_velocity,
+            vehicle_speed: payload.vehicle_speed,
+            rack_position: payload.rack_position,
+        },
+    );
+    payload.copy_boundaries_from(&boundaries);
     state_w.publish(payload);
     let mut status = PlantStatusPayload {
         step: 0,
@@ -502,8 +526,6 @@ fn epas_tick_fn(
     status.mode = mode::RUN;
 
     let mut km: u64 = 0; // stamp of the current state = next model step to compute
-    let mut boundary_step = 0u64;
-    let mut boundary_v = payload.boundary_rack_velocity;
     let mut boundary_speed = payload.boundary_vehicle_speed;
     let mut boundary_x = payload.boundary_rack_position;
     let mut last_force = initial_force;
@@ -568,27 +590,35 @@ fn epas_tick_fn(
         let mut speed = boundary_speed;
         while km <= t.step && steps < MAX_MODEL_STEPS_PER_TICK {
             let j = km % n;
-            // Sample the chassis topic every step, accepting stamps up to the next boundary
-            // (`ceil(km / n)`): the blackboard keeps only the newest value, and the chassis
-            // publishes stamp m+1 at the very instant boundary m needs stamp m, so stamp m must
-            // be picked up during the ticks before its boundary. At the boundary itself only
-            // stamps <= m are accepted (a newer one waits in `read_at`'s look-ahead).
-            let held = chassis_r.read_at(km.div_ceil(n));
             if j == 0 {
-                // Macro boundary m: exchange with the chassis.
+                // Macro boundary m: exchange with the chassis. Stamp m is the newest chassis
+                // state or in its history (the chassis may already have published m+1).
                 let m = km / n;
+                let newest = chassis_r.read();
+                let fresh = if newest.seq != 0 {
+                    newest.state_at(m)
+                } else {
+                    None
+                };
+                // A chassis that was fresh at the last boundary is late (stalled, or still
+                // catching up after a stall of ours): wait for it, the model lagging, rather
+                // than hold a force; no longer than the staleness limit, then hold.
+                let behind = t.step - km;
+                if m > 0 && fresh.is_none() && stale_consecutive == 0 && behind < stale_limit * n
+                {
+                    break;
+                }
                 if m == 0 {
                     residual_sum += stepper.on_boundary(initial_force, 0.0);
                 } else {
-                    let fresh = held.filter(|p| p.step == m);
-                    if let Some(p) = fresh {
-                        chassis_overruns = p.overruns;
+                    if let Some((raw_force, chassis_energy)) = fresh {
+                        chassis_overruns = newest.overruns;
                         let mut f = false;
-                        let force = clamp_sym(p.tie_rod_force, limits::FORCE, &mut f);
+                        let force = clamp_sym(raw_force, limits::FORCE, &mut f);
                         if f {
                             faults |= fault::CHASSIS_CLAMPED;
                         }
-                        let r = stepper.on_boundary(force, p.power_bond_energy);
+                        let r = stepper.on_boundary(force, chassis_energy);
                         if r.is_finite() {
                             residual_sum += r;
                             residual_abs += r.abs();
@@ -635,11 +665,17 @@ fn epas_tick_fn(
             speed = driver.vehicle_speed;
             km += 1;
             if km.is_multiple_of(n) {
-                boundary_step = km;
                 let mut f = false;
-                boundary_v = clamp_sym(o.rack_velocity, limits::RACK_VELOCITY, &mut f);
                 boundary_speed = clamp_range(speed, 0.0, limits::SPEED, &mut f);
                 boundary_x = clamp_sym(o.rack_position, limits::RACK_POSITION, &mut f);
+                boundaries.push_boundary(
+                    km,
+                    BoundaryValue {
+                        rack_velocity: clamp_sym(o.rack_velocity, limits::RACK_VELOCITY, &mut f),
+                        vehicle_speed: boundary_speed,
+                        rack_position: boundary_x,
+                    },
+                );
             }
             if let Some(obs) = observer.as_mut() {
                 obs(km, &o);
@@ -661,10 +697,7 @@ fn epas_tick_fn(
         let motor_torque = stepper.plant.controller.terms().motor_torque;
         let mut p = epas_payload(km, &out, motor_torque, speed, &mut f);
         p.source_rx_time_ns = rx_time;
-        p.boundary_step = boundary_step;
-        p.boundary_rack_velocity = boundary_v;
-        p.boundary_vehicle_speed = boundary_speed;
-        p.boundary_rack_position = boundary_x;
+        p.copy_boundaries_from(&boundaries);
         if f {
             faults |= fault::EPAS_CLAMPED;
             clamp_count += 1;
@@ -802,23 +835,31 @@ pub fn spawn_chassis(
         .store(start.first_step, Ordering::Relaxed);
     let c = counters.clone();
     let setup = setup.clone();
-    let (h, rx) = spawn_loop(spec, move |_status| {
-        chassis_tick_fn(setup, c, start.first_step)
-    })?;
+    let (h, rx) = spawn_loop(spec, move |_status| chassis_tick_fn(setup, c, start))?;
     Ok((h, rx, counters))
 }
+
+/// How far ahead of now a chassis following a restarted EPAS starts on its grid.
+const CHASSIS_REJOIN_MARGIN: Duration = Duration::from_millis(20);
 
 fn chassis_tick_fn(
     setup: PlantSetup,
     c: Arc<ChassisCounters>,
-    first_step: u64,
+    start: ChassisStart,
 ) -> Result<impl FnMut(&Tick) -> Control, BusError> {
     let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis"))?;
     let mut state_w = bus.writer::<ChassisStatePayload>()?;
     let epas_r = bus.reader::<EpasStatePayload>()?;
-    let n = setup.config.runtime.chassis_ratio().max(1);
+    let status_r = bus.reader::<PlantStatusPayload>()?;
+    let rt = &setup.config.runtime;
+    let n = rt.chassis_ratio().max(1);
+    let (dt1_ns, dt2_ns) = (rt.period_ns(), rt.chassis_period_ns());
     let mut stepper = ChassisStepper::new(&setup.config, setup.coupling, setup.dt2());
-    let mut jc = first_step; // next macro step to compute
+    // The EPAS grid this loop runs on, and a new one seen advancing (an EPAS restarted).
+    let mut grid = start.start_ns - start.first_step * dt2_ns;
+    let mut new_grid: Option<(u64, u64)> = None; // (grid start, status seq)
+    let mut jc = start.first_step; // next macro step to compute
+    let mut last_published = ChassisStatePayload::default();
     let mut computed = 0u64;
     let mut overruns = 0u64;
     let mut lost = 0u64;
@@ -828,6 +869,33 @@ fn chassis_tick_fn(
     Ok(move |t: &Tick| {
         if t.skipped > 0 {
             overruns += 1;
+        }
+        // An EPAS on another grid whose status advances: it restarted. Follow it, from rest
+        // (as a chassis joining a running EPAS does), at its next step at least 20 ms ahead.
+        let s = status_r.read();
+        if s.seq != 0 && s.grid_start_ns != grid && s.period_ns == dt1_ns && s.chassis_ratio == n {
+            match new_grid {
+                Some((g, seq)) if g == s.grid_start_ns && s.seq != seq => {
+                    let join = ChassisStart::join_grid(g, dt2_ns, CHASSIS_REJOIN_MARGIN);
+                    grid = g;
+                    new_grid = None;
+                    stepper.restart_from_rest();
+                    last_published = ChassisStatePayload::default();
+                    jc = join.first_step;
+                    computed = 0;
+                    lost = 0;
+                    resynced_at_lost = 0;
+                    c.rejoins.fetch_add(1, Ordering::Relaxed);
+                    return Control::Rejoin {
+                        start_ns: join.start_ns,
+                        first_step: join.first_step,
+                    };
+                }
+                Some((g, _)) if g == s.grid_start_ns => {}
+                _ => new_grid = Some((s.grid_start_ns, s.seq)),
+            }
+        } else {
+            new_grid = None;
         }
         let mut e = epas_r.read();
         let mut b = e.boundary_step / n;
@@ -846,39 +914,56 @@ fn chassis_tick_fn(
             note_wait_ns(now - t0);
             c.wait_ns.fetch_add(now - t0, Ordering::Relaxed);
         }
-        if e.seq != 0 && b > jc {
-            // Our boundary value was overwritten (we were late), or the first step after
-            // joining a running EPAS: continue from its newest boundary.
-            if computed > 0 {
-                lost += b - jc;
-            }
+        if e.seq != 0 && b > jc && computed == 0 {
+            // The first step after joining a running EPAS: start from its newest boundary.
             jc = b;
         }
-        if e.seq != 0 && b == jc && (computed == 0 || lost != resynced_at_lost) {
-            // The chassis integrates the rack position from the rack velocity; when it joins
-            // (start, restart) or after lost steps it takes the EPAS's absolute position, or
-            // the tie-rod force stays biased for good. At a cold start both are 0: bit-exact.
-            stepper.resync_rack_position(e.boundary_rack_position);
-            resynced_at_lost = lost;
-        }
-        if e.seq != 0 && b == jc {
-            let (out, energy) =
-                stepper.macro_step(e.boundary_rack_velocity, e.boundary_vehicle_speed);
+        // Every step from `jc` to the newest boundary `b`, in order: one on time, several
+        // after a stall (their boundaries from the EPAS's history). A boundary that has left
+        // the history is a lost step: continue from the oldest one still there.
+        let mut done = 0usize;
+        while e.seq != 0 && jc <= b && done < HISTORY {
+            let Some(input) = e.boundary_at(jc * n) else {
+                match e.oldest_boundary().map(|s| s / n) {
+                    Some(oldest) if oldest > jc => {
+                        lost += oldest - jc;
+                        jc = oldest;
+                        continue;
+                    }
+                    _ => break,
+                }
+            };
+            if computed == 0 || lost != resynced_at_lost {
+                // The chassis integrates the rack position from the rack velocity; when it
+                // joins (start, restart) or after lost steps it takes the EPAS's absolute
+                // position, or the tie-rod force stays biased for good. At a cold start both
+                // are 0: bit-exact.
+                stepper.resync_rack_position(input.rack_position);
+                resynced_at_lost = lost;
+            }
+            let (out, energy) = stepper.macro_step(input.rack_velocity, input.vehicle_speed);
             jc += 1;
             computed += 1;
+            done += 1;
             let mut f = false;
             let mut p = chassis_payload(jc, &out, energy, &mut f);
-            p.vehicle_speed = e.boundary_vehicle_speed;
-            p.epas_boundary_step = e.boundary_step;
+            p.vehicle_speed = input.vehicle_speed;
+            p.epas_boundary_step = (jc - 1) * n;
             p.overruns = overruns;
             p.lost_steps = lost;
             if f {
                 clamp_count += 1;
                 p.flags = 1;
             }
+            p.extend_history(&last_published);
+            last_published = p;
             state_w.publish(p);
-        } else {
+        }
+        if done == 0 {
             waits += 1;
+        } else if done > 1 {
+            c.catch_up_steps
+                .fetch_add(done as u64 - 1, Ordering::Relaxed);
         }
         let r = Ordering::Relaxed;
         c.model_step.store(jc, r);

@@ -266,12 +266,14 @@ fn print_summary(
     if let Some(c) = &r.chassis_plant {
         println!(
             "chassis plant: first step {}, macro steps {}, input waits {} ({:.1} us waiting for \
-             late EPAS boundaries, not counted as compute), lost steps {}",
+             late EPAS boundaries, not counted as compute), lost steps {}, followed {} EPAS \
+             restart(s) onto a new grid",
             c.first_step,
             c.macro_steps,
             c.input_waits,
             c.wait_ns as f64 / 1e3,
-            c.lost_steps
+            c.lost_steps,
+            c.rejoins
         );
     }
     println!(
