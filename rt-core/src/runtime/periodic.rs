@@ -17,7 +17,7 @@ use super::alloc;
 use super::signal;
 use super::stats::{stats_channel, LoopCounters, StatsReceiver};
 use super::thread::{spawn_rt, RtSpec, RtStatus, RtThread};
-use super::timer::{monotonic_now_ns, MonotonicClock, PeriodicTimer, Tick};
+use super::timer::{monotonic_now_ns, thread_cpu_ns, MonotonicClock, PeriodicTimer, Tick};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -184,13 +184,14 @@ where
                 break;
             }
             let tick = timer.wait();
+            // Compute is the tick's own CPU time: on a shared core, preemption by
+            // higher-priority threads (the CAN link, the simulator) is not the model's cost.
+            let cpu0 = thread_cpu_ns();
             let ctl = tick_fn(&tick);
+            let compute = thread_cpu_ns().saturating_sub(cpu0);
             let end = timer.now_ns();
             let waited = take_waited_ns();
-            stats.record(
-                &tick,
-                end.saturating_sub(tick.woke_ns).saturating_sub(waited),
-            );
+            stats.record(&tick, compute.saturating_sub(waited));
             stats.maybe_handoff(end);
             last_step = tick.step;
             n += 1;

@@ -604,8 +604,7 @@ fn epas_tick_fn(
                 // catching up after a stall of ours): wait for it, the model lagging, rather
                 // than hold a force; no longer than the staleness limit, then hold.
                 let behind = t.step - km;
-                if m > 0 && fresh.is_none() && stale_consecutive == 0 && behind < stale_limit * n
-                {
+                if m > 0 && fresh.is_none() && stale_consecutive == 0 && behind < stale_limit * n {
                     break;
                 }
                 if m == 0 {

@@ -48,8 +48,10 @@ pub struct SoakArgs {
     /// Recovery tolerance: RMS SWA difference <= REL x the reference's peak-to-peak + ABS deg.
     #[arg(long, default_value_t = 0.03)]
     pub tolerance_rel: f64,
-    /// See --tolerance-rel, degrees.
-    #[arg(long, default_value_t = 0.5)]
+    /// See --tolerance-rel, degrees. 1 deg: the friction's memory of a disturbance, which does
+    /// not decay (offline, same plant and sine: up to 1.0 deg RMS after a 500 ms chassis outage,
+    /// 0.95 deg after a 1 s torque cut; cargo run -p rt-core --example fault_recovery).
+    #[arg(long, default_value_t = 1.0)]
     pub tolerance_deg: f64,
     /// Allowed VmRSS growth after the warm-up, KiB.
     #[arg(long, default_value_t = 2048)]

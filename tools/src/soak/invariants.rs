@@ -316,7 +316,7 @@ impl Default for Tolerance {
     fn default() -> Self {
         Self {
             rel: 0.03,
-            abs_rad: 0.5f64.to_radians(),
+            abs_rad: 1.0f64.to_radians(),
         }
     }
 }
@@ -908,20 +908,28 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         ),
     ));
 
+    // Growth from the first third of the run after the warm-up to the last third, peak to
+    // peak: the allocator's pools and the soak's first-time allocations (a restarted thread's
+    // arena, the first report files) settle in the first third; a leak keeps growing.
     let after: Vec<&(f64, u64)> = f.rss.iter().filter(|s| s.0 >= f.rss_from_s).collect();
-    v.push(match (after.first(), after.iter().map(|s| s.1).max()) {
-        (Some(first), Some(max)) if after.len() >= 2 => {
-            let growth = max.saturating_sub(first.1);
+    let third = after.len() / 3;
+    let early = after[..third].iter().map(|s| s.1).max();
+    let late = after[after.len() - third..].iter().map(|s| s.1).max();
+    v.push(match (after.first(), early, late) {
+        (Some(first), Some(early), Some(late)) if third >= 1 => {
+            let growth = late.saturating_sub(early);
             let end = after.last().map_or(first.1, |s| s.1);
             inv(
                 "resident memory does not grow after warm-up",
                 growth <= f.rss_tolerance_kib,
                 format!(
-                    "VmRSS {:.1} MiB at {:.0} s, max {:.1} MiB, end {:.1} MiB: +{} KiB \
-                     (tolerance {} KiB, {} samples)",
+                    "VmRSS {:.1} MiB at {:.0} s, peak {:.1} MiB in the first third after it, \
+                     {:.1} MiB in the last, end {:.1} MiB: +{} KiB (tolerance {} KiB, {} \
+                     samples)",
                     first.1 as f64 / 1024.0,
                     first.0,
-                    max as f64 / 1024.0,
+                    early as f64 / 1024.0,
+                    late as f64 / 1024.0,
                     end as f64 / 1024.0,
                     growth,
                     f.rss_tolerance_kib,
@@ -1217,7 +1225,10 @@ mod tests {
                     settle: Duration::from_millis(2500),
                     ..Timing::default()
                 },
-                &Tolerance::default(),
+                &Tolerance {
+                    rel: 0.03,
+                    abs_rad: 0.5f64.to_radians(),
+                },
                 &LinkEnv::default(),
                 1,
             )

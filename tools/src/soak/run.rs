@@ -566,10 +566,12 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
         if let Some(r) = restart_at {
             if now >= r {
                 chassis_n += 1;
+                // 50 ms: the new loop's thread and bus set-up, with margin; the fault's
+                // outage is its duration plus this.
                 let start = ChassisStart::join_grid(
                     grid,
                     rt.chassis_period_ns(),
-                    Duration::from_millis(100),
+                    Duration::from_millis(50),
                 );
                 chassis = Some(start_chassis(
                     &setup,
