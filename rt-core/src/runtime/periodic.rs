@@ -23,6 +23,21 @@ use std::sync::Arc;
 
 thread_local! {
     static WAITED_NS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    static MODEL_STEPS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// Called from a tick closure: the tick computed `n` model steps (more than one when it caught
+/// up after a stall). The compute histogram records the tick's CPU time per model step, so that
+/// it and the budget judge the cost of one period's model, whatever the catching up.
+/// Allocation-free.
+#[inline]
+pub fn note_model_steps(n: u64) {
+    MODEL_STEPS.with(|s| s.set(n));
+}
+
+#[inline]
+fn take_model_steps() -> u64 {
+    MODEL_STEPS.with(|s| s.replace(0)).max(1)
 }
 
 /// Called from a tick closure: `ns` of this tick were spent waiting for a peer (e.g. the
@@ -191,7 +206,8 @@ where
             let compute = thread_cpu_ns().saturating_sub(cpu0);
             let end = timer.now_ns();
             let waited = take_waited_ns();
-            stats.record(&tick, compute.saturating_sub(waited));
+            let per_step = compute.saturating_sub(waited) / take_model_steps();
+            stats.record(&tick, per_step);
             stats.maybe_handoff(end);
             last_step = tick.step;
             n += 1;

@@ -42,7 +42,9 @@
 //! allocation, lock, logging or I/O. Published values are clamped to physical ranges (never NaN)
 //! and flagged ([`fault::EPAS_CLAMPED`], [`fault::CHASSIS_CLAMPED`]).
 
-use super::periodic::{note_wait_ns, spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
+use super::periodic::{
+    note_model_steps, note_wait_ns, spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary,
+};
 use super::reporter::{spawn_reporter, LoopReport, ReporterConfig};
 use super::stats::StatsReceiver;
 use super::timer::{monotonic_now_ns, Tick};
@@ -684,6 +686,7 @@ fn epas_tick_fn(
         if steps > 1 {
             c.catch_up_steps.fetch_add(steps - 1, Ordering::Relaxed);
         }
+        note_model_steps(steps);
         let lag = (t.step + 1).saturating_sub(km);
         max_lag = max_lag.max(lag);
         if lag > 0 {
@@ -964,6 +967,7 @@ fn chassis_tick_fn(
             c.catch_up_steps
                 .fetch_add(done as u64 - 1, Ordering::Relaxed);
         }
+        note_model_steps(done as u64);
         let r = Ordering::Relaxed;
         c.model_step.store(jc, r);
         c.macro_steps.store(computed, r);

@@ -2,7 +2,9 @@
 //! recovery ([`judge_event`]) and the whole-run invariants ([`evaluate`]), each PASS or FAIL
 //! with its figure.
 
-use super::monitor::{DiagSample, OutputCheck, StatusSample, WireCounts, DIAG_BITS, DIAG_NAMES};
+use super::monitor::{
+    DiagSample, OutputCheck, StatusSample, WireCounts, DIAG_BITS, DIAG_NAMES, NEAR_TIMEOUT_NS,
+};
 use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
 use io_can::fault as can_fault;
 use serde::Serialize;
@@ -379,12 +381,15 @@ impl EventResult {
 pub struct StreamGaps {
     /// Scheduled cuts with their gap on the wire.
     pub scheduled_seen: u64,
-    /// Gaps longer than the link timeout that no scheduled cut explains: the platform stalled
-    /// (the simulator emulator runs SCHED_FIFO; only the machine can silence it).
-    /// (start s from the soak's start, length ms).
+    /// Gaps that no scheduled cut explains: the platform stalled (the simulator emulator runs
+    /// SCHED_FIFO; only the machine can silence it). (start s from the soak's start, length
+    /// ms), including those near the link timeout.
     pub unscheduled: Vec<(f64, f64)>,
-    /// Unscheduled gaps beyond the monitor's record (counted, without times).
-    pub unscheduled_unrecorded: u64,
+    /// Of those, gaps longer than the link timeout by more than the near band: the bridge must
+    /// have raised link-lost for each.
+    pub unscheduled_over: u64,
+    /// Of those, gaps within the near band of the timeout: the bridge may or may not have.
+    pub unscheduled_near: u64,
 }
 
 impl StreamGaps {
@@ -393,13 +398,13 @@ impl StreamGaps {
     /// or inside the cut.
     pub fn classify(
         long_gaps: &[(u64, u64)],
-        recorded_total: u64,
+        link_timeout: Duration,
         t0_ns: u64,
         injected: &[FaultEvent],
     ) -> Self {
+        let timeout = link_timeout.as_nanos() as u64;
         let mut g = StreamGaps::default();
-        let recorded = (recorded_total as usize).min(long_gaps.len());
-        for &(start, len) in &long_gaps[..recorded] {
+        for &(start, len) in long_gaps {
             let at = start.saturating_sub(t0_ns) as f64 * 1e-9;
             let cut = injected.iter().any(|e| match e.kind {
                 FaultKind::Cut(d) => {
@@ -409,18 +414,22 @@ impl StreamGaps {
                 _ => false,
             });
             if cut {
-                g.scheduled_seen += 1;
-            } else {
-                g.unscheduled.push((at, len as f64 / 1e6));
+                g.scheduled_seen += u64::from(len > timeout);
+                continue;
+            }
+            g.unscheduled.push((at, len as f64 / 1e6));
+            if len.abs_diff(timeout) < NEAR_TIMEOUT_NS {
+                g.unscheduled_near += 1;
+            } else if len > timeout {
+                g.unscheduled_over += 1;
             }
         }
-        g.unscheduled_unrecorded = recorded_total.saturating_sub(recorded as u64);
         g
     }
 
-    /// All unscheduled gaps.
+    /// Platform stalls that certainly or possibly raised link-lost.
     pub fn unscheduled_count(&self) -> u64 {
-        self.unscheduled.len() as u64 + self.unscheduled_unrecorded
+        self.unscheduled_over + self.unscheduled_near
     }
 
     /// The first platform stall inside `span` (s from the start), described.
@@ -703,15 +712,22 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
     ));
 
     let w = &f.wire;
-    // On the wire every crc/dlc burst also shows as one counter jump.
+    // On the wire every crc/dlc burst also shows as one counter jump. A platform stall longer
+    // than the link timeout resets the counter check (as in the bridge): a fault inside one
+    // shows fewer jumps.
     let wire_jumps_expected = e.diag[2];
+    let disturbed_events = f.events.iter().filter(|r| r.disturbed_by.is_some()).count();
+    let jumps_ok = if disturbed_events == 0 {
+        w.counter_jumps == wire_jumps_expected && w.counter_skipped == e.lost_frames
+    } else {
+        w.counter_jumps <= wire_jumps_expected && w.counter_skipped <= e.lost_frames
+    };
     let inj_ok = f.injected == e.injected
         && w.bad_crc == e.injected.crc
         && w.bad_dlc == e.injected.dlc
         && w.unknown_ids == e.injected.unknown
         && w.out_of_range == e.injected.range
-        && w.counter_jumps == wire_jumps_expected
-        && w.counter_skipped == e.lost_frames
+        && jumps_ok
         && f.gaps.scheduled_seen == e.diag[0];
     v.push(inv(
         "faults injected as scheduled",
@@ -736,15 +752,21 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
     ));
 
     let got = b.diag_order();
-    // The bridge must also have counted every link loss the platform caused (exactly what the
-    // wire showed).
+    // The bridge counts what the wire showed: the scheduled faults, every link loss the
+    // platform caused (a gap near the timeout either way), the counter jumps seen.
     let mut want = e.diag;
-    want[0] += f.gaps.unscheduled_count();
+    let lost_lo = e.diag[0] + f.gaps.unscheduled_over;
+    let lost_hi = lost_lo + f.gaps.unscheduled_near;
+    want[0] = got[0].clamp(lost_lo, lost_hi);
+    want[2] = w.counter_jumps;
     let per_event_ok = f
         .events
         .iter()
         .all(|r| r.counts_ok == Some(true) || r.disturbed_by.is_some());
-    let counted_ok = got == want && b.lost_frames == e.lost_frames && b.repeated_frames == 0;
+    let counted_ok = (lost_lo..=lost_hi).contains(&got[0])
+        && got == want
+        && b.lost_frames == w.counter_skipped
+        && b.repeated_frames == 0;
     let pairs: Vec<String> = DIAG_NAMES
         .iter()
         .zip(got.iter().zip(want.iter()))
@@ -760,11 +782,16 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         "every injected fault counted exactly",
         counted_ok && per_event_ok,
         format!(
-            "bridge/expected: {}, lost frames {}/{}, repeated {}; per-event PLANT_DIAG deltas \
+            "bridge/expected: {}{}, lost frames {}/{}, repeated {}; per-event PLANT_DIAG deltas \
              {}",
             pairs.join(", "),
+            if lost_hi > lost_lo {
+                format!(" (link_lost {lost_lo}..={lost_hi}: stalls near the timeout)")
+            } else {
+                String::new()
+            },
             b.lost_frames,
-            e.lost_frames,
+            w.counter_skipped,
             b.repeated_frames,
             if bad_events.is_empty() {
                 "all exact".to_string()
@@ -889,7 +916,8 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
     v.push(inv(
         "no frame lost that was not injected lost",
         gaps == 0
-            && b.lost_frames == e.lost_frames
+            && b.lost_frames == w.counter_skipped
+            && jumps_ok
             && b.repeated_frames == 0
             && f.sim_tx_errors == 0
             && f.link_rx_errors == 0
@@ -1376,37 +1404,32 @@ mod tests {
     #[test]
     fn soak_stream_gaps_tell_cuts_from_platform_stalls() {
         let t0 = 1_000_000_000;
+        let timeout = Duration::from_millis(50);
         let s = FaultSchedule::parse("cut1s@10s,crc@20s").unwrap();
         let gaps = [
             (t0 + 9_999_500_000, 1_000_500_000), // the cut: last frame 0.5 ms before it
             (t0 + 15_000_000_000, 74_000_000),   // nothing scheduled: a stall
-            (0, 0),
+            (t0 + 18_000_000_000, 52_000_000),   // a stall near the timeout
+            (t0 + 19_000_000_000, 43_000_000),   // near, under it
         ];
-        let g = StreamGaps::classify(&gaps[..2], 2, t0, &s.events);
+        let g = StreamGaps::classify(&gaps, timeout, t0, &s.events);
         assert_eq!(g.scheduled_seen, 1);
-        assert_eq!(g.unscheduled.len(), 1);
+        assert_eq!(g.unscheduled.len(), 3);
+        assert_eq!((g.unscheduled_over, g.unscheduled_near), (1, 2));
+        assert_eq!(g.unscheduled_count(), 3);
         assert!(
             (g.unscheduled[0].0 - 15.0).abs() < 1e-9 && (g.unscheduled[0].1 - 74.0).abs() < 1e-9
         );
-        // One more gap than recorded: counted, without a time.
-        let g4 = StreamGaps::classify(&gaps, 3, t0, &s.events[..1]);
-        assert_eq!(
-            g4.unscheduled.len(),
-            2,
-            "the (0, 0) slot is a third gap's record"
-        );
-        let g4 = StreamGaps::classify(&gaps[..2], 3, t0, &s.events);
-        assert_eq!(g4.unscheduled_count(), 2);
-        // Spans that hold the stall name it; others do not.
+        // Spans that hold a stall name it; others do not.
         assert!(g
             .within((14.0, 15.01))
             .unwrap()
             .contains("74 ms at 15.00 s"));
         assert!(
-            g.within((15.05, 20.0)).is_some(),
+            g.within((15.05, 17.0)).is_some(),
             "overlaps its end (15.074 s)"
         );
-        assert!(g.within((15.1, 20.0)).is_none());
+        assert!(g.within((15.1, 17.9)).is_none());
     }
 
     #[test]
@@ -1416,6 +1439,7 @@ mod tests {
         // not judged (even though it missed its tolerance), the other judged.
         let judged_one = f.events[0].clone();
         f.gaps.unscheduled.push((12.0, 74.0));
+        f.gaps.unscheduled_over = 1;
         f.wire.gaps_over_timeout = 1;
         f.bridge.link_lost_events = 1;
         f.events[0].disturbed_by = Some("simulator silent 74 ms at 12.00 s".into());

@@ -118,8 +118,12 @@ impl OutputCheck {
     }
 }
 
-/// Long gaps the monitor records with their times (serde's array limit).
-pub const LONG_GAPS: usize = 32;
+/// A gap this close to the link timeout may be seen on either side of it by the bridge, whose
+/// receive times lag the wire's by its poll period and the platform's stalls, ns.
+pub const NEAR_TIMEOUT_NS: u64 = 10_000_000;
+/// Long gaps the monitor keeps with their times (one per cut or platform stall: a few per
+/// minute at most).
+pub const MAX_LONG_GAPS: usize = 100_000;
 
 /// What went on the wire from the simulator (counted exactly as the bridge should see it).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -144,9 +148,9 @@ pub struct WireCounts {
     pub gaps_over_timeout: u64,
     /// Largest gap between valid DRIVER_TORQUE frames after the first, ns.
     pub max_gap_ns: u64,
-    /// (start, length) ns of the first gaps longer than the link timeout (the scheduled cuts
-    /// and any the platform caused).
-    pub long_gaps: [(u64, u64); LONG_GAPS],
+    /// Gaps within [`NEAR_TIMEOUT_NS`] of the link timeout or longer (those the bridge may
+    /// count differently, its receive times being a little later than the wire's).
+    pub near_gaps: u64,
     /// Other inbound frames (VEHICLE_SPEED, ADAS_REQUEST).
     pub other_inbound: u64,
 }
@@ -166,6 +170,9 @@ pub struct Monitor {
     pub status: Ring<StatusSample>,
     /// Recent PLANT_DIAG.
     pub diag: Ring<DiagSample>,
+    /// (start, length) ns of every gap longer than the link timeout minus [`NEAR_TIMEOUT_NS`]
+    /// (the scheduled cuts and any the platform caused).
+    pub long_gaps: Vec<(u64, u64)>,
     /// Newest PLANT_STATUS.
     pub last_status: StatusSample,
     /// Newest SWA, rad.
@@ -196,6 +203,7 @@ impl Monitor {
             swa: Ring::new((s * 1100.0) as usize),
             status: Ring::new((s * 120.0) as usize),
             diag: Ring::new((s * 15.0) as usize),
+            long_gaps: Vec::new(),
             last_status: StatusSample::default(),
             last_swa: 0.0,
             first_bad: None,
@@ -357,14 +365,15 @@ impl Monitor {
             if let Some(p) = self.last_valid_torque_ns {
                 let gap = t_ns.saturating_sub(p);
                 self.wire.max_gap_ns = self.wire.max_gap_ns.max(gap);
-                if gap > self.link_timeout_ns {
-                    if let Some(g) = self
-                        .wire
-                        .long_gaps
-                        .get_mut(self.wire.gaps_over_timeout as usize)
-                    {
-                        *g = (p, gap);
+                if gap + NEAR_TIMEOUT_NS > self.link_timeout_ns {
+                    if self.long_gaps.len() < MAX_LONG_GAPS {
+                        self.long_gaps.push((p, gap));
                     }
+                    if gap.abs_diff(self.link_timeout_ns) < NEAR_TIMEOUT_NS {
+                        self.wire.near_gaps += 1;
+                    }
+                }
+                if gap > self.link_timeout_ns {
                     self.wire.gaps_over_timeout += 1;
                     self.last_in_counter = None;
                 }

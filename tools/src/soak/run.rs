@@ -618,9 +618,8 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             }
             let mut r =
                 invariants::judge_event(&data, &t, &opts.tolerance, &env, run_mode.unwrap_or(0));
-            r.disturbed_by =
-                StreamGaps::classify(&m.wire.long_gaps, m.wire.gaps_over_timeout, t0, &injected)
-                    .within((w.ref_start.as_secs_f64(), slide_to.as_secs_f64()));
+            r.disturbed_by = StreamGaps::classify(&m.long_gaps, env.link_timeout, t0, &injected)
+                .within((w.ref_start.as_secs_f64(), slide_to.as_secs_f64()));
             drop(m);
             println!(
                 "soak: {} judged {}: detected {}, cleared {}, SWA rms {:.3} deg (tolerance {:.2}, \
@@ -818,7 +817,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             cuts: inj.cuts,
         },
         sim_tx_errors: sim_summary.tx_errors,
-        gaps: StreamGaps::classify(&m.wire.long_gaps, m.wire.gaps_over_timeout, t0, &injected),
+        gaps: StreamGaps::classify(&m.long_gaps, env.link_timeout, t0, &injected),
         link_rx_errors: link_report.rx_errors,
         events: judged.clone(),
         rss: rss.clone(),
