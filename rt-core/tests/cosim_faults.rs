@@ -5,7 +5,8 @@
 //! - Chassis outage of 500 ms, then a cold chassis joins: with the stale-chassis stand-in the
 //!   steering stays near the fault-free path and returns to it; with the held force alone the
 //!   rack runs off and the plant ends at the lock (why the stand-in exists).
-//! - Torque cut of 1 s: the deviation decays, leaving the friction's small memory.
+//! - Torque cut of 1 s: the deviation decays to nothing (with the chassis' rack position anchored
+//!   to the EPAS's; integrated alone it drifts and leaves a lasting offset).
 
 use rt_core::config::PlantConfig;
 use rt_core::cosim::faults::{run_with_faults, ChassisOutage, OfflineFaults, TorqueCut};
@@ -102,11 +103,11 @@ fn chassis_outage_with_the_stand_in_stays_near_the_path_and_recovers() {
         during < 0.5 * amplitude,
         "stand-in: SWA up to {during:.1} deg off during the outage (amplitude {amplitude:.1} deg)"
     );
-    // Back near the fault-free path 4 s after the join (the soak's settle), within 1.2 deg RMS
-    // over a period: the friction keeps a memory of any disturbance.
+    // Back on the fault-free path 4 s after the join (the soak's settle): within 0.3 deg RMS
+    // over a period.
     let (after, _) = window(&stood, &clean, 18.5, 20.5);
     assert!(
-        after < 1.2,
+        after < 0.3,
         "stand-in: {after:.3} deg RMS 4 s after the join"
     );
 
@@ -155,14 +156,40 @@ fn torque_cut_deviation_decays_to_the_friction_memory() {
     eprintln!(
         "torque cut 1 s: SWA RMS vs fault-free, 2 s windows from 42 s every 0.5 s: {rms:.3?}"
     );
-    // Large while the plant is still off its path; under 1 deg (about half the soak's
-    // tolerance, the soak's 4 s settle) from 4 s after the cut; then a constant offset that
-    // the friction holds.
+    // Large while the plant is still off its path; under 0.3 deg (the soak's 4 s settle) from
+    // 4 s after the cut; gone after 8 s: the coupled plant has one periodic orbit.
     assert!(rms[0] > 5.0, "{rms:?}");
-    assert!(rms[8] < 1.0, "4 s after the cut: {rms:?}");
-    let tail = &rms[16..];
-    let (lo, hi) = tail.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
-        (lo.min(*x), hi.max(*x))
-    });
-    assert!(hi < 1.0 && hi - lo < 0.1, "settled offset: {rms:?}");
+    assert!(rms[8] < 0.3, "4 s after the cut: {rms:?}");
+    assert!(
+        rms[16..].iter().all(|x| *x < 0.01),
+        "no lasting offset: {rms:?}"
+    );
+}
+
+#[test]
+fn unanchored_chassis_rack_position_leaves_a_lasting_offset() {
+    // The paper's coupling (the chassis integrates the rack velocity alone): after the same cut
+    // the run settles on another orbit, the chassis' rack position off the EPAS's for good.
+    let mut config = PlantConfig::embedded_default();
+    config.runtime.anchor_chassis_rack_position = false;
+    let sine = Scenario::resolve("sine").unwrap();
+    let cut = OfflineFaults {
+        torque_cut: Some(TorqueCut {
+            start: 41.0,
+            duration: 1.0,
+            link_timeout: config.can.link_timeout_ms * 1e-3,
+            fade: config.can.fade_ms * 1e-3,
+        }),
+        ..OfflineFaults::default()
+    };
+    let clean = swa(&run_with_faults(
+        &config,
+        &sine,
+        56.0,
+        &OfflineFaults::default(),
+    ));
+    let run = swa(&run_with_faults(&config, &sine, 56.0, &cut));
+    let (late, _) = window(&run, &clean, 53.0, 55.0);
+    eprintln!("unanchored: {late:.3} deg RMS 11 s after the cut");
+    assert!(late > 0.05, "{late}");
 }

@@ -7,8 +7,11 @@ use rt_core::cosim::{
 };
 use rt_core::scenario::Scenario;
 
+/// The paper's coupling: the chassis integrates the rack velocity alone.
 fn config() -> PlantConfig {
-    PlantConfig::embedded_default()
+    let mut c = PlantConfig::embedded_default();
+    c.runtime.anchor_chassis_rack_position = false;
+    c
 }
 
 /// The paper's sine manoeuvre, shortened to 3 s (1.5 periods) to keep the suite quick.

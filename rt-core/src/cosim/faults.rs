@@ -20,8 +20,8 @@ pub struct TorqueCut {
     pub fade: f64,
 }
 
-/// No chassis from `start` for `duration` (s); then a new chassis joins from rest with its rack
-/// position set to the EPAS's (as the real-time chassis loop does on joining).
+/// No chassis from `start` for `duration` (s); then a new chassis joins from rest (its rack
+/// position is the EPAS's at every step, as always).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChassisOutage {
     pub start: f64,
@@ -119,10 +119,10 @@ pub fn run_with_faults(
             } else {
                 if was_out {
                     chassis = ChassisStepper::new(config, coupling, dt2);
-                    chassis.resync_rack_position(e.rack_position);
                     was_out = false;
                 }
-                let (c, energy) = chassis.macro_step(e.rack_velocity, driver.vehicle_speed);
+                let (c, energy) =
+                    chassis.macro_step(e.rack_velocity, e.rack_position, driver.vehicle_speed);
                 pending = Some((c.tie_rod_force, energy));
             }
         }

@@ -269,6 +269,8 @@ pub struct ChassisStepper {
     pub chassis: Chassis,
     rack_velocity: CouplingPredictor,
     macro_step: f64,
+    /// `runtime.anchor_chassis_rack_position`.
+    anchor: bool,
 }
 
 impl ChassisStepper {
@@ -277,13 +279,30 @@ impl ChassisStepper {
             chassis: Chassis::new(&config.chassis),
             rack_velocity: CouplingPredictor::new(coupling, macro_step),
             macro_step,
+            anchor: config.runtime.anchor_chassis_rack_position,
         }
     }
 
-    /// Advances one macro step from the rack velocity received at its start. Returns the
-    /// chassis output at the step's end and the power-bond energy the chassis took in over the
-    /// step (tie-rod force x the rack velocity it used, J).
-    pub fn macro_step(&mut self, rack_velocity: f64, vehicle_speed: f64) -> (ChassisOutput, f64) {
+    /// Advances one macro step from the rack velocity and position received at its start.
+    /// Returns the chassis output at the step's end and the power-bond energy the chassis took
+    /// in over the step (tie-rod force x the rack velocity it used, J).
+    ///
+    /// The chassis integrates the rack velocity within the step (the paper's coupling); with
+    /// `runtime.anchor_chassis_rack_position` it starts each step from the EPAS's rack
+    /// position: integrated alone over many steps, its position drifts from the EPAS's by the
+    /// accumulated hold error of every transient (0.1 to 0.6 mm after a start or a rejoin,
+    /// measured), a tie-rod force bias that never decays.
+    pub fn macro_step(
+        &mut self,
+        rack_velocity: f64,
+        rack_position: f64,
+        vehicle_speed: f64,
+    ) -> (ChassisOutput, f64) {
+        if self.anchor && rack_position.is_finite() {
+            let mut state = self.chassis.state();
+            state[crate::chassis::idx::RACK_POSITION] = rack_position;
+            self.chassis.set_state(&state);
+        }
         self.rack_velocity.push(rack_velocity);
         let v = self.rack_velocity.mean();
         let force_before = self.chassis.output().tie_rod_force;
@@ -304,16 +323,6 @@ impl ChassisStepper {
     pub fn restart_from_rest(&mut self) {
         self.chassis.reset_to_rest();
         self.rack_velocity.reset();
-    }
-
-    /// Sets the chassis' integrated rack position to `x` (m), e.g. the EPAS's absolute position
-    /// when a chassis joins a running plant.
-    pub fn resync_rack_position(&mut self, x: f64) {
-        if x.is_finite() {
-            let mut state = self.chassis.state();
-            state[crate::chassis::idx::RACK_POSITION] = x;
-            self.chassis.set_state(&state);
-        }
     }
 
     /// The (constant) rack velocity the chassis uses over the current macro step.
@@ -432,8 +441,12 @@ fn run_jacobi(
             diverged = true;
             break 'macro_steps;
         }
-        let rack_velocity = epas.output().rack_velocity;
-        let (next_chassis, energy) = chassis.macro_step(rack_velocity, scenario.vehicle_speed());
+        let boundary = epas.output();
+        let (next_chassis, energy) = chassis.macro_step(
+            boundary.rack_velocity,
+            boundary.rack_position,
+            scenario.vehicle_speed(),
+        );
         chassis_energy = energy;
 
         for j in 0..ticks_per_macro {

@@ -53,8 +53,13 @@ pub struct RuntimeParams {
     /// Once the staleness fault is raised, the EPAS feels the held force plus the chassis'
     /// steady-state rack-load gradient ([`crate::cosim::RackLoadStandIn`]) instead of the held
     /// force alone, which lets the rack run off during a long outage.
-    #[serde(default = "default_stale_chassis_stand_in")]
+    #[serde(default = "default_true")]
     pub stale_chassis_stand_in: bool,
+    /// Each chassis step starts from the EPAS's rack position at its boundary (true), or the
+    /// chassis integrates the rack velocity alone, as the paper's coupling does (false; its
+    /// position then drifts from the EPAS's after every transient).
+    #[serde(default = "default_true")]
+    pub anchor_chassis_rack_position: bool,
     /// EPAS compute budget per tick, µs (target p99.9).
     pub epas_compute_budget_us: u64,
     /// Chassis compute budget per tick, µs (target p99.9).
@@ -78,7 +83,7 @@ pub struct RuntimeParams {
     pub coupling: String,
 }
 
-fn default_stale_chassis_stand_in() -> bool {
+fn default_true() -> bool {
     true
 }
 
@@ -97,6 +102,7 @@ impl Default for RuntimeParams {
             chassis_core: 1,
             chassis_stale_steps: 3,
             stale_chassis_stand_in: true,
+            anchor_chassis_rack_position: true,
             epas_compute_budget_us: 20,
             chassis_compute_budget_us: 100,
             wakeup_vs_baseline_factor: 1.2,

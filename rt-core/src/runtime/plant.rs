@@ -865,7 +865,6 @@ fn chassis_tick_fn(
     let mut computed = 0u64;
     let mut overruns = 0u64;
     let mut lost = 0u64;
-    let mut resynced_at_lost = 0u64;
     let mut waits = 0u64;
     let mut clamp_count = 0u64;
     Ok(move |t: &Tick| {
@@ -886,7 +885,6 @@ fn chassis_tick_fn(
                     jc = join.first_step;
                     computed = 0;
                     lost = 0;
-                    resynced_at_lost = 0;
                     c.rejoins.fetch_add(1, Ordering::Relaxed);
                     return Control::Rejoin {
                         start_ns: join.start_ns,
@@ -935,15 +933,11 @@ fn chassis_tick_fn(
                     _ => break,
                 }
             };
-            if computed == 0 || lost != resynced_at_lost {
-                // The chassis integrates the rack position from the rack velocity; when it
-                // joins (start, restart) or after lost steps it takes the EPAS's absolute
-                // position, or the tie-rod force stays biased for good. At a cold start both
-                // are 0: bit-exact.
-                stepper.resync_rack_position(input.rack_position);
-                resynced_at_lost = lost;
-            }
-            let (out, energy) = stepper.macro_step(input.rack_velocity, input.vehicle_speed);
+            let (out, energy) = stepper.macro_step(
+                input.rack_velocity,
+                input.rack_position,
+                input.vehicle_speed,
+            );
             jc += 1;
             computed += 1;
             done += 1;

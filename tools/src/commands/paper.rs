@@ -104,6 +104,11 @@ fn couplings(arg: &str) -> Result<Vec<Coupling>> {
 }
 
 pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
+    // The paper's coupling: the chassis integrates the rack velocity alone (the product's
+    // default anchors it to the EPAS's rack position every step).
+    let mut paper_config = config.clone();
+    paper_config.runtime.anchor_chassis_rack_position = false;
+    let config = &paper_config;
     let couplings = couplings(&args.coupling)?;
     csv::ensure_dir(&args.out)?;
     let sine = Scenario::resolve("sine")?;
