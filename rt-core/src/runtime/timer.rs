@@ -33,19 +33,6 @@ pub fn monotonic_now_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// CPU time the calling thread has consumed, ns (CLOCK_THREAD_CPUTIME_ID): a tick's compute
-/// without the time other threads (or the hypervisor) took the core away.
-#[inline]
-pub fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid out-pointer; the calling thread's CPU clock always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 impl Clock for MonotonicClock {
     #[inline]
     fn now_ns(&mut self) -> u64 {

@@ -482,7 +482,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let sim_spec = {
         let mut s = RtSpec::new(
             "can-sim",
-            Some(rt.chassis_core),
+            Some(rt.epas_core),
             Some(
                 (rt.chassis_priority + 2)
                     .min(rt.epas_priority.saturating_sub(1))
