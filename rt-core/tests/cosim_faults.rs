@@ -39,6 +39,27 @@ fn window(run: &[f64], clean: &[f64], t0: f64, t1: f64) -> (f64, f64) {
     )
 }
 
+/// SWA of 56 s of the sine without faults and with the link's torque cut for 1 s at 41 s.
+fn clean_and_one_second_cut(config: &PlantConfig) -> (Vec<f64>, Vec<f64>) {
+    let sine = Scenario::resolve("sine").unwrap();
+    let cut = OfflineFaults {
+        torque_cut: Some(TorqueCut {
+            start: 41.0,
+            duration: 1.0,
+            link_timeout: config.can.link_timeout_ms * 1e-3,
+            fade: config.can.fade_ms * 1e-3,
+        }),
+        ..OfflineFaults::default()
+    };
+    let clean = swa(&run_with_faults(
+        config,
+        &sine,
+        56.0,
+        &OfflineFaults::default(),
+    ));
+    (clean, swa(&run_with_faults(config, &sine, 56.0, &cut)))
+}
+
 #[test]
 fn without_faults_the_harness_is_the_jacobi_run() {
     let config = PlantConfig::embedded_default();
@@ -127,25 +148,9 @@ fn chassis_outage_with_the_stand_in_stays_near_the_path_and_recovers() {
 }
 
 #[test]
-fn torque_cut_deviation_decays_to_the_friction_memory() {
+fn torque_cut_deviation_decays_to_nothing() {
     let config = PlantConfig::embedded_default();
-    let sine = Scenario::resolve("sine").unwrap();
-    let cut = OfflineFaults {
-        torque_cut: Some(TorqueCut {
-            start: 41.0,
-            duration: 1.0,
-            link_timeout: config.can.link_timeout_ms * 1e-3,
-            fade: config.can.fade_ms * 1e-3,
-        }),
-        ..OfflineFaults::default()
-    };
-    let clean = swa(&run_with_faults(
-        &config,
-        &sine,
-        56.0,
-        &OfflineFaults::default(),
-    ));
-    let run = swa(&run_with_faults(&config, &sine, 56.0, &cut));
+    let (clean, run) = clean_and_one_second_cut(&config);
     // 2 s windows (one period of the sine) starting every 0.5 s after the cut's end.
     let rms: Vec<f64> = (0..24)
         .map(|h| {
@@ -172,23 +177,7 @@ fn unanchored_chassis_rack_position_leaves_a_lasting_offset() {
     // the run settles on another orbit, the chassis' rack position off the EPAS's for good.
     let mut config = PlantConfig::embedded_default();
     config.runtime.anchor_chassis_rack_position = false;
-    let sine = Scenario::resolve("sine").unwrap();
-    let cut = OfflineFaults {
-        torque_cut: Some(TorqueCut {
-            start: 41.0,
-            duration: 1.0,
-            link_timeout: config.can.link_timeout_ms * 1e-3,
-            fade: config.can.fade_ms * 1e-3,
-        }),
-        ..OfflineFaults::default()
-    };
-    let clean = swa(&run_with_faults(
-        &config,
-        &sine,
-        56.0,
-        &OfflineFaults::default(),
-    ));
-    let run = swa(&run_with_faults(&config, &sine, 56.0, &cut));
+    let (clean, run) = clean_and_one_second_cut(&config);
     let (late, _) = window(&run, &clean, 53.0, 55.0);
     eprintln!("unanchored: {late:.3} deg RMS 11 s after the cut");
     assert!(late > 0.05, "{late}");

@@ -12,13 +12,15 @@ use rt_core::cosim::{self, Coupling};
 use rt_core::epas::EpasOutput;
 use rt_core::runtime::alloc::{self, CountingAllocator};
 use rt_core::runtime::plant::{
-    fault, run_plant, spawn_chassis, spawn_epas, ChassisStart, EpasObserver, PlantRunOptions,
-    PlantRunReport, PlantSetup,
+    fault, run_plant, spawn_chassis, spawn_epas, ChassisCounters, ChassisStart, EpasCounters,
+    EpasObserver, PlantRunOptions, PlantRunReport, PlantSetup,
 };
 use rt_core::runtime::timer::monotonic_now_ns;
+use rt_core::runtime::LoopHandle;
 use rt_core::scenario::Scenario;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -220,13 +222,20 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-#[test]
-fn plant_rt_chassis_follows_an_epas_restarted_on_a_new_grid() {
-    let _g = lock();
-    let config = PlantConfig::embedded_default();
+/// Both loops on one new grid, on their own bus.
+struct Pair {
+    setup: PlantSetup,
+    grid: u64,
+    epas: LoopHandle,
+    ec: Arc<EpasCounters>,
+    ch: LoopHandle,
+    cc: Arc<ChassisCounters>,
+}
+
+fn start_pair(config: &PlantConfig, bus: &str) -> Pair {
     let scenario = Scenario::resolve("sine").unwrap();
     let mut setup = PlantSetup::new(config.clone(), scenario);
-    setup.bus_prefix = prefix("follow");
+    setup.bus_prefix = prefix(bus);
     let grid = monotonic_now_ns() + 150_000_000;
     let mut espec = config.runtime.epas_loop_spec();
     espec.start_at_ns = Some(grid);
@@ -237,6 +246,28 @@ fn plant_rt_chassis_follows_an_epas_restarted_on_a_new_grid() {
         ChassisStart::at_grid(grid),
     )
     .unwrap();
+    Pair {
+        setup,
+        grid,
+        epas,
+        ec,
+        ch,
+        cc,
+    }
+}
+
+#[test]
+fn plant_rt_chassis_follows_an_epas_restarted_on_a_new_grid() {
+    let _g = lock();
+    let config = PlantConfig::embedded_default();
+    let Pair {
+        setup,
+        grid,
+        epas,
+        ec,
+        ch,
+        cc,
+    } = start_pair(&config, "follow");
     wait_until("30 fresh chassis steps", Duration::from_secs(5), || {
         ec.fresh_chassis.load(Ordering::Relaxed) >= 30
     });
@@ -295,19 +326,14 @@ fn plant_rt_chassis_stop_holds_force_raises_and_clears_staleness() {
     config.runtime.stale_chassis_stand_in = false;
     let n_stale = config.runtime.chassis_stale_steps;
     let dt2 = config.runtime.chassis_period_ns();
-    let scenario = Scenario::resolve("sine").unwrap();
-    let mut setup = PlantSetup::new(config.clone(), scenario);
-    setup.bus_prefix = prefix("stale");
-    let grid = monotonic_now_ns() + 150_000_000;
-    let mut espec = config.runtime.epas_loop_spec();
-    espec.start_at_ns = Some(grid);
-    let (epas, _erx, ec) = spawn_epas(&setup, espec, None).unwrap();
-    let (ch, _crx, cc) = spawn_chassis(
-        &setup,
-        config.runtime.chassis_loop_spec(),
-        ChassisStart::at_grid(grid),
-    )
-    .unwrap();
+    let Pair {
+        setup,
+        grid,
+        epas,
+        ec,
+        ch,
+        cc,
+    } = start_pair(&config, "stale");
     let fresh = || ec.fresh_chassis.load(Ordering::Relaxed);
     let step = || ec.model_step.load(Ordering::Relaxed);
     let faulted = || ec.fault_bits.load(Ordering::Relaxed) & fault::CHASSIS_STALE as u64 != 0;

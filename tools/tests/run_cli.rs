@@ -156,23 +156,26 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("roles");
     let p = prefix("roles");
-    let ejson = dir.join("epas.json");
-    let mut epas = spawn(
-        &[
+    // An EPAS role writing `<name>.json`, `<name>-out/` and its output to `<name>`.
+    let spawn_epas = |name: &str| {
+        let json = dir.join(format!("{name}.json"));
+        let out = dir.join(format!("{name}-out"));
+        let args = [
             "run",
             "--role",
             "epas",
             "--duration",
             "60",
             "--json",
-            ejson.to_str().unwrap(),
+            json.to_str().unwrap(),
             "--out",
-            dir.join("epas-out").to_str().unwrap(),
+            out.to_str().unwrap(),
             "--bus-prefix",
             &p,
-        ],
-        &dir.join("epas"),
-    );
+        ];
+        (spawn(&args, &dir.join(name)), json)
+    };
+    let (mut epas, ejson) = spawn_epas("epas");
     let bus = Bus::with_node_name(&p, &format!("{p}-test")).unwrap();
     let status = bus.reader::<PlantStatusPayload>().unwrap();
     let stale = |s: &PlantStatusPayload| s.fault_bits & fault::CHASSIS_STALE != 0;
@@ -251,23 +254,7 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
     signal(&epas, "-TERM");
     let se = wait_exit(&mut epas, Duration::from_secs(10));
     assert!(se.success(), "{se:?}\n{}", logs(&dir));
-    let e2json = dir.join("epas2.json");
-    let mut epas2 = spawn(
-        &[
-            "run",
-            "--role",
-            "epas",
-            "--duration",
-            "60",
-            "--json",
-            e2json.to_str().unwrap(),
-            "--out",
-            dir.join("epas2-out").to_str().unwrap(),
-            "--bus-prefix",
-            &p,
-        ],
-        &dir.join("epas2"),
-    );
+    let (mut epas2, e2json) = spawn_epas("epas2");
     let old_grid = after.grid_start_ns;
     wait_for(
         "the new EPAS has its chassis",
