@@ -312,12 +312,32 @@ fn link_lost(c: &Ctx) -> Result<String, String> {
         }
         Ok(b.poll(monotonic_ns()))
     };
+    // A TCG guest can stall this thread past the timeout between a send and the next poll;
+    // link-lost is then right. Only a link-lost while the last frame is younger than the
+    // timeout is wrong; stalled iterations are counted and reported, not judged.
+    let mut stalled = 0;
     for _ in 0..50 {
         sim.send(&enc.driver_torque(5.0)).map_err(e)?;
         std::thread::sleep(Duration::from_millis(1));
         if pump(&mut b, &mut plant)?.link_lost {
-            return Err("link-lost while frames flow".into());
+            let now = monotonic_ns();
+            let age_ms = b
+                .last_driver_rx_ns()
+                .map(|t| now.saturating_sub(t) as f64 / 1e6);
+            match age_ms {
+                Some(age) if age > 50.0 => stalled += 1,
+                _ => {
+                    return Err(format!(
+                        "link-lost while frames flow (last frame {age_ms:?} ms old, timeout 50 ms)"
+                    ))
+                }
+            }
         }
+    }
+    if stalled > 25 {
+        return Err(format!(
+            "the guest stalled past the timeout in {stalled} of 50 iterations: nothing judged"
+        ));
     }
     let last = b.last_driver_rx_ns().ok_or("no frame accepted")?;
     let detected = loop {
@@ -349,7 +369,7 @@ fn link_lost(c: &Ctx) -> Result<String, String> {
         return Err(format!("link-lost did not clear: {i:?}"));
     }
     Ok(format!(
-        "raised {after:.1} ms after the last frame, cleared on the next frame"
+        "raised {after:.1} ms after the last frame, cleared on the next frame ({stalled} of 50 flowing iterations stalled past the timeout)"
     ))
 }
 
