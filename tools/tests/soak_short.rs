@@ -19,12 +19,15 @@ fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
             "--baseline",
             "10s",
         ])
-        // CI runs on shared, non-real-time VMs and this test on the debug build: the latency
-        // verdicts are kept as smoke checks with CI's margins (5x the cyclictest floor taken
-        // after the soak, 100 us EPAS / 500 us chassis compute p99.9; measured here: wake-up
-        // 0.4-3.3x, EPAS 16-93 us, chassis 34-194 us). The configured 1.2x / 20 us / 100 us
-        // targets are for the long soak on a quiet machine with the release build.
+        // CI runs on shared, non-real-time VMs: the latency verdicts are kept as smoke checks
+        // with CI's margins (5x the cyclictest floor taken after the soak, 100 us EPAS /
+        // 500 us chassis compute p99.9, 3 ticks per loop past their period; measured here:
+        // wake-up 0.4-3.3x, EPAS 16-93 us, chassis 34-194 us, and the VM takes the vCPU away
+        // mid-tick for 1-17 ms: 5 such ticks in a 30-minute soak, ~0.25 expected in 90 s).
+        // The configured 1.2x / 20 us / 100 us / 0 targets are for the long soak on a quiet
+        // machine.
         .args(["--set", "runtime.wakeup_vs_baseline_factor=5"])
+        .args(["--set", "runtime.allowed_compute_overruns=3"])
         .args(["--set", "runtime.epas_compute_budget_us=100"])
         .args(["--set", "runtime.chassis_compute_budget_us=500"])
         .arg("--out")

@@ -64,6 +64,11 @@ pub struct RuntimeParams {
     pub epas_compute_budget_us: u64,
     /// Chassis compute budget per tick, µs (target p99.9).
     pub chassis_compute_budget_us: u64,
+    /// Ticks per loop and run allowed to take longer than a period from wake-up to done before
+    /// a budget verdict fails (0: none). Wall time only: on a VM a vCPU taken away mid-tick
+    /// looks like compute, and no clock inside the guest tells the two apart.
+    #[serde(default)]
+    pub allowed_compute_overruns: u64,
     /// Allowed ratio of the loops' wake-up latency p50/p99 to cyclictest's on the same
     /// interval, priority and core.
     pub wakeup_vs_baseline_factor: f64,
@@ -105,6 +110,7 @@ impl Default for RuntimeParams {
             anchor_chassis_rack_position: true,
             epas_compute_budget_us: 20,
             chassis_compute_budget_us: 100,
+            allowed_compute_overruns: 0,
             wakeup_vs_baseline_factor: 1.2,
             report_interval_ms: 1000,
             prefault_stack_kib: 256,
@@ -239,6 +245,13 @@ impl Validate for RuntimeParams {
             "chassis_compute_budget_us",
             self.chassis_compute_budget_us as f64,
             "< runtime.chassis_period_us",
+        )?;
+        in_range(
+            prefix,
+            "allowed_compute_overruns",
+            self.allowed_compute_overruns as f64,
+            0.0,
+            1e6,
         )?;
         in_range(
             prefix,

@@ -121,10 +121,11 @@ fn verdict(
     ] {
         let Some(l) = l else { continue };
         let p = l.report.compute_percentiles();
-        let ok = p.p999 <= budget_us * 1000 && l.summary.counters.compute_overruns == 0;
+        let allowed = rt.allowed_compute_overruns;
+        let ok = p.p999 <= budget_us * 1000 && l.summary.counters.compute_overruns <= allowed;
         compute_held &= ok;
         lines.push(format!(
-            "{name} compute p99.9 {:.1} us vs budget {budget_us} us, compute overruns {}: {}",
+            "{name} compute p99.9 {:.1} us vs budget {budget_us} us, compute overruns {} (allowed {allowed}): {}",
             us(p.p999),
             l.summary.counters.compute_overruns,
             if ok { "held" } else { "NOT held" }

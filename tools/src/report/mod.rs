@@ -32,6 +32,8 @@ pub struct Budgets {
     pub compute_p999_ns: Vec<(String, u64)>,
     /// Allowed ratio of the loop's wake-up p50/p99 to cyclictest's.
     pub wakeup_vs_baseline_factor: f64,
+    /// Ticks per loop allowed past their period (`runtime.allowed_compute_overruns`).
+    pub allowed_compute_overruns: u64,
     /// Loops measured against the cyclictest baseline (same interval, priority, core).
     pub baseline_loops: Vec<String>,
 }
@@ -45,6 +47,7 @@ impl Budgets {
                 ("chassis".into(), r.chassis_compute_budget_us * 1000),
             ],
             wakeup_vs_baseline_factor: r.wakeup_vs_baseline_factor,
+            allowed_compute_overruns: r.allowed_compute_overruns,
             baseline_loops: vec!["epas".into()],
         }
     }
@@ -333,9 +336,14 @@ pub fn verdict(series: &[HlogSeries], info: &RunInfo, b: &Budgets) -> Vec<Check>
     }
     for (l, c) in &info.counters {
         if let Some(&n) = c.0.get("compute_overruns") {
+            let allowed = b.allowed_compute_overruns;
             checks.push(Check {
-                name: format!("{l} overruns caused by compute = 0"),
-                pass: Some(n == 0),
+                name: if allowed == 0 {
+                    format!("{l} overruns caused by compute = 0")
+                } else {
+                    format!("{l} overruns caused by compute <= {allowed}")
+                },
+                pass: Some(n <= allowed),
                 figure: format!("{n} of {} ticks", c.0.get("ticks").copied().unwrap_or(0)),
             });
         }
@@ -928,6 +936,7 @@ mod tests {
         let b = Budgets {
             compute_p999_ns: vec![("epas".into(), 20_000)],
             wakeup_vs_baseline_factor: 1.2,
+            allowed_compute_overruns: 0,
             baseline_loops: vec!["epas".into()],
         };
         let s = vec![

@@ -661,6 +661,8 @@ pub struct RunFacts {
     pub loops: Vec<LoopFacts>,
     pub baseline: BaselineFacts,
     pub wakeup_factor: f64,
+    /// Ticks per loop allowed past their period (`runtime.allowed_compute_overruns`).
+    pub allowed_compute_overruns: u64,
 }
 
 fn stall_list(g: &StreamGaps) -> String {
@@ -995,10 +997,15 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
             )
         })
         .collect();
+    let allowed = f.allowed_compute_overruns;
     v.push(inv(
         "no overrun caused by compute",
-        !f.loops.is_empty() && f.loops.iter().all(|l| l.compute_overruns == 0),
-        co.join("; "),
+        !f.loops.is_empty() && f.loops.iter().all(|l| l.compute_overruns <= allowed),
+        if allowed == 0 {
+            co.join("; ")
+        } else {
+            format!("{} (allowed {allowed} per loop)", co.join("; "))
+        },
     ));
     let cb: Vec<String> = f
         .loops
@@ -1387,6 +1394,7 @@ mod tests {
                 max_ns: 1_000_000,
             },
             wakeup_factor: 1.2,
+            allowed_compute_overruns: 0,
         };
         (f, e)
     }
@@ -1521,6 +1529,10 @@ mod tests {
         fails(&f, &e, "allocations");
         let mut f = g.clone();
         f.loops[0].compute_overruns = 1;
+        fails(&f, &e, "overrun caused by compute");
+        f.allowed_compute_overruns = 1;
+        assert!(evaluate(&f, &e).iter().all(|i| i.pass != Some(false)));
+        f.loops[0].compute_overruns = 2;
         fails(&f, &e, "overrun caused by compute");
         let mut f = g.clone();
         f.loops[0].compute_p999_ns = 25_000;

@@ -836,6 +836,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             Err(e) => BaselineFacts::Missing(e.clone()),
         },
         wakeup_factor: rt.wakeup_vs_baseline_factor,
+        allowed_compute_overruns: rt.allowed_compute_overruns,
     };
     let mut invs = invariants::evaluate(&facts, &expected);
     if judged.len() < opts.schedule.events.len() {
