@@ -209,3 +209,74 @@ fn report_verdict_fails_when_budget_broken() {
     assert!(md.contains("No cyclictest baseline"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// HdrHistogram's own HistogramLogProcessor (Java, Debian's libhdrhistogram-java; `.ci/run`
+/// installs it) on the reporter's .hlog files: the format is the reference implementation's,
+/// not only what the Rust reader accepts. Every point of its overall distribution (value, count
+/// at or below it) must lie on the recorded histogram's distribution, its count, max and mean
+/// must be the histogram's, and it must see every interval. (Its rows are not the report's row
+/// for row: at a percentile that falls exactly on a count, e.g. 30 % of 10 000, Java rounds the
+/// count and the Rust crate takes the next value up: the same histogram, one bucket apart.)
+#[test]
+fn hdrhistogram_java_log_processor_reads_our_hlog() {
+    let jar = std::env::var("STEERPLANT_HDRHISTOGRAM_JAR")
+        .unwrap_or_else(|_| "/usr/share/java/hdrhistogram.jar".into());
+    assert!(
+        Path::new(&jar).is_file(),
+        "HdrHistogram's jar not found at {jar}: install Debian's libhdrhistogram-java and a \
+         JRE (default-jre-headless), as .ci/run does, or set STEERPLANT_HDRHISTOGRAM_JAR"
+    );
+    let dir = tmpdir("report-java");
+    let (wakeup, compute) = write_loop_logs(&dir, 10_000, 12_000);
+    for (metric, h) in [("wakeup", &wakeup), ("compute", &compute)] {
+        let out = dir.join(format!("java-{metric}"));
+        let run = Command::new("java")
+            .args(["-cp", &jar, "org.HdrHistogram.HistogramLogProcessor", "-i"])
+            .arg(dir.join(format!("epas.{metric}.hlog")))
+            .arg("-o")
+            .arg(&out)
+            .args(["-outputValueUnitRatio", "1000"])
+            .output()
+            .expect("running java (install default-jre-headless, as .ci/run does)");
+        assert!(
+            run.status.success(),
+            "HistogramLogProcessor failed on epas.{metric}.hlog: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let java = std::fs::read_to_string(out.with_extension("hgrm")).unwrap();
+        let mut rows = 0;
+        for line in java.lines().filter(|l| !l.starts_with('#')) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let (Some(Ok(value_us)), Some(Ok(count))) = (
+                f.first().map(|v| v.parse::<f64>()),
+                f.get(2).map(|c| c.parse::<u64>()),
+            ) else {
+                continue;
+            };
+            let value_ns = (value_us * 1000.0).round() as u64;
+            assert_eq!(
+                h.count_between(0, value_ns),
+                count,
+                "{metric}: java's row `{line}` is not on the recorded distribution"
+            );
+            rows += 1;
+        }
+        assert!(rows > 20, "{metric}: java printed {rows} rows:\n{java}");
+        let footer = format!(
+            "#[Max     = {:12.3}, Total count    = {:12}]",
+            h.max() as f64 / 1000.0,
+            h.len()
+        );
+        assert!(
+            java.contains(&footer),
+            "{metric}: `{footer}` not in\n{java}"
+        );
+        let mean = format!("#[Mean    = {:12.3},", h.mean() / 1000.0);
+        assert!(java.contains(&mean), "{metric}: `{mean}` not in\n{java}");
+        // One line per interval (10 intervals of 1000 ticks).
+        let intervals = std::fs::read_to_string(&out).unwrap();
+        let n = intervals.lines().filter(|l| l.contains(" I:")).count();
+        assert_eq!(n, 10, "{metric}: intervals\n{intervals}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
