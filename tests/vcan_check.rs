@@ -302,35 +302,37 @@ fn candump(c: &Ctx) -> Result<String, String> {
 /// Cutting the torque stream raises link-lost after the timeout (real time in the guest);
 /// it clears when frames return.
 fn link_lost(c: &Ctx) -> Result<String, String> {
+    const TIMEOUT_NS: u64 = 50 * MS;
     let mut b = c.bridge();
     let mut plant = c.plant(&b)?;
     let mut sim = c.sim(&b)?;
     let mut enc = DriverEncoder::new(&c.db).map_err(e)?;
-    let pump = |b: &mut Bridge, plant: &mut SocketCanTransport| -> Result<PlantInputs, String> {
+    // Reads what arrived, polls the bridge; returns its inputs, the poll's time and the age of
+    // the last accepted frame at that time. The checks judge the bridge against the ages it
+    // saw, not against this thread's sleeps: a TCG guest can stall this thread for longer than
+    // the timeout, and link-lost is then right.
+    let pump = |b: &mut Bridge,
+                plant: &mut SocketCanTransport|
+     -> Result<(PlantInputs, u64, Option<u64>), String> {
         while let Some(rx) = plant.try_recv().map_err(e)? {
             b.on_frame(&rx.frame, rx.timestamp_ns);
         }
-        Ok(b.poll(monotonic_ns()))
+        let now = monotonic_ns();
+        let age = b.last_driver_rx_ns().map(|t| now.saturating_sub(t));
+        Ok((b.poll(now), now, age))
     };
-    // A TCG guest can stall this thread past the timeout between a send and the next poll;
-    // link-lost is then right. Only a link-lost while the last frame is younger than the
-    // timeout is wrong; stalled iterations are counted and reported, not judged.
     let mut stalled = 0;
     for _ in 0..50 {
         sim.send(&enc.driver_torque(5.0)).map_err(e)?;
         std::thread::sleep(Duration::from_millis(1));
-        if pump(&mut b, &mut plant)?.link_lost {
-            let now = monotonic_ns();
-            let age_ms = b
-                .last_driver_rx_ns()
-                .map(|t| now.saturating_sub(t) as f64 / 1e6);
-            match age_ms {
-                Some(age) if age > 50.0 => stalled += 1,
-                _ => {
-                    return Err(format!(
-                        "link-lost while frames flow (last frame {age_ms:?} ms old, timeout 50 ms)"
-                    ))
-                }
+        let (i, _, age) = pump(&mut b, &mut plant)?;
+        match (i.link_lost, age) {
+            (false, _) => {}
+            (true, Some(a)) if a > TIMEOUT_NS => stalled += 1,
+            (true, _) => {
+                return Err(format!(
+                    "link-lost while frames flow (last frame {age:?} ns old, timeout 50 ms)"
+                ))
             }
         }
     }
@@ -339,37 +341,59 @@ fn link_lost(c: &Ctx) -> Result<String, String> {
             "the guest stalled past the timeout in {stalled} of 50 iterations: nothing judged"
         ));
     }
-    let last = b.last_driver_rx_ns().ok_or("no frame accepted")?;
-    let detected = loop {
-        let i = pump(&mut b, &mut plant)?;
-        let now = monotonic_ns();
+    // Cut: the first poll that reports link-lost must be past the timeout, the one before it
+    // within it (else the bridge raised late); how long after the timeout that first poll came
+    // is this thread's polling, reported.
+    let mut previous_age = None;
+    let detected_age = loop {
+        let (i, _, age) = pump(&mut b, &mut plant)?;
+        let age = age.ok_or("no frame accepted")?;
         if i.link_lost {
-            break now;
+            if age <= TIMEOUT_NS {
+                return Err(format!(
+                    "link-lost {:.1} ms after the last frame, before the 50 ms timeout",
+                    age as f64 / 1e6
+                ));
+            }
+            break age;
         }
-        if now - last > 1000 * MS {
-            return Err("no link-lost within 1 s".into());
+        if age > TIMEOUT_NS {
+            return Err(format!(
+                "no link-lost {:.1} ms after the last frame (timeout 50 ms)",
+                age as f64 / 1e6
+            ));
         }
+        previous_age = Some(age);
         std::thread::sleep(Duration::from_micros(500));
     };
-    let after = (detected - last) as f64 / 1e6;
-    // TCG guests are slow and jittery: allow 50 ms of detection lag beyond the timeout.
-    if !(50.0..=100.0).contains(&after) {
-        return Err(format!(
-            "link-lost {after:.1} ms after the last frame (timeout 50 ms)"
-        ));
-    }
+    let after = detected_age as f64 / 1e6;
+    let before = previous_age.map_or(f64::NAN, |a| a as f64 / 1e6);
     std::thread::sleep(Duration::from_millis(200));
-    if pump(&mut b, &mut plant)?.driver_torque_nm != 0.0 {
+    if pump(&mut b, &mut plant)?.0.driver_torque_nm != 0.0 {
         return Err("torque did not fade to zero".into());
     }
-    sim.send(&enc.driver_torque(2.0)).map_err(e)?;
-    std::thread::sleep(Duration::from_millis(5));
-    let i = pump(&mut b, &mut plant)?;
-    if i.link_lost || i.driver_torque_nm != 2.0 {
-        return Err(format!("link-lost did not clear: {i:?}"));
+    // Frames return: link-lost clears on the first one (unless the guest stalled past the
+    // timeout again before the poll; then the next frame is tried).
+    let mut cleared = None;
+    for attempt in 0..5 {
+        sim.send(&enc.driver_torque(2.0)).map_err(e)?;
+        std::thread::sleep(Duration::from_millis(5));
+        let (i, _, age) = pump(&mut b, &mut plant)?;
+        if !i.link_lost && i.driver_torque_nm == 2.0 {
+            cleared = Some(attempt);
+            break;
+        }
+        if !matches!(age, Some(a) if a > TIMEOUT_NS) {
+            return Err(format!(
+                "link-lost did not clear on a frame {age:?} ns old: {i:?}"
+            ));
+        }
     }
+    let attempt = cleared.ok_or("the guest stalled past the timeout on 5 returning frames")?;
     Ok(format!(
-        "raised {after:.1} ms after the last frame, cleared on the next frame ({stalled} of 50 flowing iterations stalled past the timeout)"
+        "raised at the first poll {after:.1} ms after the last frame (the poll before: {before:.1} ms), \
+         cleared on returning frame {}; {stalled} of 50 flowing iterations stalled past the timeout",
+        attempt + 1
     ))
 }
 
@@ -490,8 +514,11 @@ fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, Str
         },
     ));
     // Link-lost: the first gap (the drive's --cut-at) must raise PS_CanFaults bit 0 in
-    // PLANT_STATUS after the 50 ms timeout (plus a status period and TCG jitter), not before,
-    // and clear it once the frames return.
+    // PLANT_STATUS after the 50 ms timeout, not before (no flag before 45 ms), and no status
+    // sent later than 60 ms (timeout + a 10 ms status period) may lack it; once the frames
+    // return, no status sent later than 30 ms may still carry it. Judged on the frames the
+    // plant sent, so a TCG guest that holds the plant for a while (no status at all) is no
+    // failure; the delays are reported.
     let status: Vec<(u64, u16)> = plant
         .iter()
         .filter_map(|p| match p.1 {
@@ -523,7 +550,13 @@ fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, Str
                             "gap of {:.0} ms: PLANT_STATUS link-lost {d:.1} ms after the last frame (timeout 50 ms), cleared {rc:.1} ms after the frames returned",
                             (resumed - last) as f64 / 1e6
                         );
-                        if !early && d <= 100.0 && rc <= 100.0 {
+                        let late_clean = status
+                            .iter()
+                            .any(|s| s.0 > last + 60 * MS && s.0 < r);
+                        let late_flagged = status
+                            .iter()
+                            .any(|s| s.0 > resumed + 30 * MS && s.0 < c);
+                        if !early && !late_clean && !late_flagged {
                             Ok(detail)
                         } else {
                             Err(detail)
