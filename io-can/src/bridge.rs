@@ -209,6 +209,7 @@ pub struct PlantOutputs {
 
 /// Counters of everything the bridge saw. Never reset; all saturating-free u64.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct BridgeStats {
     /// Frames handed to `on_frame`.
     pub rx_frames: u64,
@@ -240,6 +241,21 @@ pub struct BridgeStats {
     pub out_clamped: u64,
     /// Outbound NaN values (sent as 0).
     pub out_nan: u64,
+}
+impl BridgeStats {
+    /// The counters PLANT_DIAG carries, in its signal order: link-lost events, CRC, counter,
+    /// DLC, unknown-id and range errors, dropped frames.
+    pub fn diag_counters(&self) -> [u64; 7] {
+        [
+            self.link_lost_events,
+            self.crc_errors,
+            self.counter_errors,
+            self.dlc_errors,
+            self.unknown_ids,
+            self.range_errors,
+            self.dropped,
+        ]
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -741,15 +757,19 @@ impl Bridge {
         }
         if let Some(d) = l.diag {
             if n < out.len() && self.due(OUT_DIAG, now_ns) {
-                let st = self.stats;
                 let mut f = d.msg.blank();
-                Self::raw(&d.link_lost, &mut f.data, st.link_lost_events);
-                Self::raw(&d.crc, &mut f.data, st.crc_errors);
-                Self::raw(&d.counter, &mut f.data, st.counter_errors);
-                Self::raw(&d.dlc, &mut f.data, st.dlc_errors);
-                Self::raw(&d.unknown, &mut f.data, st.unknown_ids);
-                Self::raw(&d.range, &mut f.data, st.range_errors);
-                Self::raw(&d.dropped, &mut f.data, st.dropped);
+                let signals = [
+                    &d.link_lost,
+                    &d.crc,
+                    &d.counter,
+                    &d.dlc,
+                    &d.unknown,
+                    &d.range,
+                    &d.dropped,
+                ];
+                for (signal, value) in signals.into_iter().zip(self.stats.diag_counters()) {
+                    Self::raw(signal, &mut f.data, value);
+                }
                 out[n] = self.seal(&d.msg, OUT_DIAG, f);
                 self.sent(OUT_DIAG, now_ns);
                 n += 1;

@@ -7,6 +7,7 @@ use super::monitor::{
 };
 use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
 use io_can::fault as can_fault;
+use io_can::BridgeStats;
 use serde::Serialize;
 use std::time::Duration;
 
@@ -33,73 +34,19 @@ fn inv(name: &str, pass: bool, figure: String) -> Invariant {
     }
 }
 
-/// The bridge counters the soak judges (from `io_can::BridgeStats`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct BridgeCounts {
-    pub rx_frames: u64,
-    pub crc_errors: u64,
-    pub counter_errors: u64,
-    pub repeated_frames: u64,
-    pub lost_frames: u64,
-    pub dlc_errors: u64,
-    pub unknown_ids: u64,
-    pub range_errors: u64,
-    pub link_lost_events: u64,
-    pub dropped: u64,
-    pub tx_frames: u64,
-    pub tx_errors: u64,
-    pub out_clamped: u64,
-    pub out_nan: u64,
-}
-
-impl From<&io_can::BridgeStats> for BridgeCounts {
-    fn from(s: &io_can::BridgeStats) -> Self {
-        Self {
-            rx_frames: s.rx_frames,
-            crc_errors: s.crc_errors,
-            counter_errors: s.counter_errors,
-            repeated_frames: s.repeated_frames,
-            lost_frames: s.lost_frames,
-            dlc_errors: s.dlc_errors,
-            unknown_ids: s.unknown_ids,
-            range_errors: s.range_errors,
-            link_lost_events: s.link_lost_events,
-            dropped: s.dropped,
-            tx_frames: s.tx_frames,
-            tx_errors: s.tx_errors,
-            out_clamped: s.out_clamped,
-            out_nan: s.out_nan,
-        }
-    }
-}
-
-impl BridgeCounts {
-    /// The counters of the PLANT_DIAG order (link-lost, crc, counter, dlc, unknown, range,
-    /// dropped).
-    pub fn diag_order(&self) -> [u64; 7] {
-        [
-            self.link_lost_events,
-            self.crc_errors,
-            self.counter_errors,
-            self.dlc_errors,
-            self.unknown_ids,
-            self.range_errors,
-            self.dropped,
-        ]
-    }
-    /// Minus what was counted before the first fault (start-up), taken from a PLANT_DIAG.
-    pub fn since(&self, base: &DiagSample) -> Self {
-        let b = base.counters.map(u64::from);
-        let mut s = *self;
-        s.link_lost_events = s.link_lost_events.saturating_sub(b[0]);
-        s.crc_errors = s.crc_errors.saturating_sub(b[1]);
-        s.counter_errors = s.counter_errors.saturating_sub(b[2]);
-        s.dlc_errors = s.dlc_errors.saturating_sub(b[3]);
-        s.unknown_ids = s.unknown_ids.saturating_sub(b[4]);
-        s.range_errors = s.range_errors.saturating_sub(b[5]);
-        s.dropped = s.dropped.saturating_sub(b[6]);
-        s
-    }
+/// The bridge's counters minus what was counted before the first fault (start-up), taken from a
+/// PLANT_DIAG frame; the counters PLANT_DIAG does not carry are kept whole.
+pub fn bridge_since(stats: &BridgeStats, base: &DiagSample) -> BridgeStats {
+    let b = base.counters.map(u64::from);
+    let mut s = *stats;
+    s.link_lost_events = s.link_lost_events.saturating_sub(b[0]);
+    s.crc_errors = s.crc_errors.saturating_sub(b[1]);
+    s.counter_errors = s.counter_errors.saturating_sub(b[2]);
+    s.dlc_errors = s.dlc_errors.saturating_sub(b[3]);
+    s.unknown_ids = s.unknown_ids.saturating_sub(b[4]);
+    s.range_errors = s.range_errors.saturating_sub(b[5]);
+    s.dropped = s.dropped.saturating_sub(b[6]);
+    s
 }
 
 /// What the simulator emulator reports it injected.
@@ -637,7 +584,7 @@ pub struct RunFacts {
     pub out: OutputCheck,
     pub wire: WireCounts,
     /// Bridge counters since the warm-up (start-up counts removed).
-    pub bridge: BridgeCounts,
+    pub bridge: BridgeStats,
     pub injected: InjectedCounts,
     /// Simulator send failures (loopback full or closed).
     pub sim_tx_errors: u64,
@@ -753,7 +700,7 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         ),
     ));
 
-    let got = b.diag_order();
+    let got = b.diag_counters();
     // The bridge counts what the wire showed: the scheduled faults, every link loss the
     // platform caused (a gap near the timeout either way), the counter jumps seen.
     let mut want = e.diag;
@@ -1333,7 +1280,7 @@ mod tests {
                 counter_skipped: 5,
                 ..Default::default()
             },
-            bridge: BridgeCounts {
+            bridge: BridgeStats {
                 crc_errors: 5,
                 counter_errors: 1,
                 lost_frames: 5,

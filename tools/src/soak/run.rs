@@ -20,7 +20,7 @@
 //! `DIR/chassis.<metric>.hlog` at the end.
 
 use super::invariants::{
-    self, BaselineFacts, BridgeCounts, EventData, EventResult, InjectedCounts, LinkEnv, LoopFacts,
+    self, bridge_since, BaselineFacts, EventData, EventResult, InjectedCounts, LinkEnv, LoopFacts,
     RunFacts, StreamGaps, Tolerance,
 };
 use super::monitor::{Monitor, Tap};
@@ -760,9 +760,9 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
 
     // Verdict.
     let m = mon.lock().map_err(|_| anyhow!("monitor poisoned"))?.clone();
-    let bridge_all = BridgeCounts::from(&link_report.bridge);
+    let bridge_all = link_report.bridge;
     let bridge = match &startup_diag {
-        Some(d) => bridge_all.since(d),
+        Some(d) => bridge_since(&bridge_all, d),
         None => bridge_all,
     };
     let inj = sim_summary.injected;
