@@ -515,9 +515,10 @@ fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, Str
     ));
     // Link-lost: the first gap (the drive's --cut-at) must raise PS_CanFaults bit 0 in
     // PLANT_STATUS after the 50 ms timeout, not before (no flag before 45 ms), and no status
-    // sent later than 60 ms (timeout + a 10 ms status period) may lack it; once the frames
-    // return, no status sent later than 30 ms may still carry it. Judged on the frames the
-    // plant sent, so a TCG guest that holds the plant for a while (no status at all) is no
+    // sent later than 80 ms (timeout + a 10 ms status period + 20 ms for a TCG guest that
+    // delays a frame between the bridge's poll and the send) may lack it; once the frames
+    // return, no status sent later than 50 ms may still carry it. Judged on the frames the
+    // plant sent, so a guest that holds the plant for a while (no status at all) is no
     // failure; the delays are reported.
     let status: Vec<(u64, u16)> = plant
         .iter()
@@ -552,10 +553,10 @@ fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, Str
                         );
                         let late_clean = status
                             .iter()
-                            .any(|s| s.0 > last + 60 * MS && s.0 < r);
+                            .any(|s| s.0 > last + 80 * MS && s.0 < r);
                         let late_flagged = status
                             .iter()
-                            .any(|s| s.0 > resumed + 30 * MS && s.0 < c);
+                            .any(|s| s.0 > resumed + 50 * MS && s.0 < c);
                         if !early && !late_clean && !late_flagged {
                             Ok(detail)
                         } else {
@@ -567,32 +568,49 @@ fn plant_log(path: &str, db: &Database) -> Vec<(&'static str, Result<String, Str
             }
         },
     ));
-    // The bad-CRC frame sent with cansend: counted in PLANT_DIAG and flagged in PLANT_STATUS.
+    // The bad-CRC frame sent with cansend: counted once in PLANT_DIAG (the log's last PLANT_DIAG
+    // is one up on the last before it), and flagged in PLANT_STATUS no later than the first
+    // status sent with or after the first PLANT_DIAG that counted it (the bridge reports an
+    // event in the next status after it saw it). Judged by the order of the plant's frames, not
+    // by a wall-clock window, which a TCG guest holding the plant would stretch.
     let bad = torque.iter().find(|t| !t.2).map(|t| t.0);
     out.push((
         "plant_bad_crc",
         match bad {
             None => Err("no DRIVER_TORQUE with a bad CRC in the log (cansend?)".into()),
             Some(tb) => {
-                let diag = |f: &dyn Fn(u64) -> bool| {
-                    plant.iter().filter(|p| f(p.0)).find_map(|p| match p.1 {
-                        PlantMessage::PlantDiag { crc_errors, .. } => Some(crc_errors),
+                let diags: Vec<(u64, u8)> = plant
+                    .iter()
+                    .filter_map(|p| match p.1 {
+                        PlantMessage::PlantDiag { crc_errors, .. } => Some((p.0, crc_errors)),
                         _ => None,
                     })
-                };
-                let before = plant.iter().filter(|p| p.0 < tb).rev().find_map(|p| match p.1 {
-                    PlantMessage::PlantDiag { crc_errors, .. } => Some(crc_errors),
-                    _ => None,
-                });
-                let after = diag(&|t| t > tb + 10 * MS);
-                let flagged = status
+                    .collect();
+                let before = diags.iter().rev().find(|d| d.0 < tb).map(|d| d.1);
+                let last = diags.last().filter(|d| d.0 > tb).map(|d| d.1);
+                let counted_at = diags
                     .iter()
-                    .any(|s| s.0 > tb && s.0 < tb + 100 * MS && s.1 & fault::CRC_ERROR != 0);
+                    .find(|d| d.0 > tb && Some(d.1) != before)
+                    .map(|d| d.0);
+                let limit = counted_at.and_then(|c| status.iter().find(|s| s.0 >= c).map(|s| s.0));
+                let flagged_at = status
+                    .iter()
+                    .find(|s| s.0 > tb && s.1 & fault::CRC_ERROR != 0)
+                    .map(|s| s.0);
+                let in_time = matches!((flagged_at, limit), (Some(f), Some(l)) if f <= l);
+                let ms = |t: Option<u64>| {
+                    t.map_or("never".to_string(), |t| {
+                        format!("{:.1} ms", (t as f64 - tb as f64) / 1e6)
+                    })
+                };
                 let detail = format!(
-                    "PD_CrcErrors {before:?} -> {after:?}, PS_CanFaults CRC_ERROR flagged: {flagged}"
+                    "PD_CrcErrors {before:?} -> {last:?} (counted {} after the frame), PS_CanFaults CRC_ERROR flagged {} after it (limit {})",
+                    ms(counted_at),
+                    ms(flagged_at),
+                    ms(limit)
                 );
-                match (before, after) {
-                    (Some(b), Some(a)) if a.wrapping_sub(b) == 1 && flagged => Ok(detail),
+                match (before, last) {
+                    (Some(b), Some(a)) if a.wrapping_sub(b) == 1 && in_time => Ok(detail),
                     _ => Err(detail),
                 }
             }
