@@ -111,8 +111,12 @@ fn timestamps(c: &Ctx) -> Result<String, String> {
     let mut plant = c.plant(&b)?;
     let mut sim = c.sim(&b)?;
     let mut enc = DriverEncoder::new(&c.db).map_err(e)?;
+    // The stamp must fall between the send's start and (a little after) its return: vcan loops
+    // the frame back inside the send. Bracketing it, rather than bounding its lag from the
+    // start, keeps the check true when a TCG guest stalls this thread inside the send.
     let sent = monotonic_ns();
     sim.send(&enc.driver_torque(1.0)).map_err(e)?;
+    let returned = monotonic_ns();
     std::thread::sleep(Duration::from_millis(30));
     let read_at = monotonic_ns();
     let rx = plant
@@ -121,7 +125,9 @@ fn timestamps(c: &Ctx) -> Result<String, String> {
         .ok_or("no frame")?;
     let age = read_at.saturating_sub(rx.timestamp_ns);
     let lag = rx.timestamp_ns.saturating_sub(sent);
-    if age < 25 * MS || lag > 5 * MS {
+    // 5 ms of slack below: the stamp is converted from CLOCK_REALTIME at read time, between
+    // two clock reads a guest can stall.
+    if age < 25 * MS || rx.timestamp_ns + 5 * MS < sent || rx.timestamp_ns > returned + 5 * MS {
         return Err(format!(
             "timestamp {} ns after send, read {} ns after the timestamp: not a kernel arrival stamp",
             lag, age
