@@ -1066,6 +1066,31 @@ mod tests {
         })
     }
 
+    #[test]
+    fn soak_bridge_since_subtracts_the_start_up_diag_in_its_order() {
+        let stats = BridgeStats {
+            link_lost_events: 10,
+            crc_errors: 20,
+            counter_errors: 30,
+            dlc_errors: 40,
+            unknown_ids: 50,
+            range_errors: 60,
+            dropped: 70,
+            rx_frames: 1000,
+            ..Default::default()
+        };
+        let base = diag(0, [1, 2, 3, 4, 5, 6, 7]).unwrap();
+        let s = bridge_since(&stats, &base);
+        assert_eq!(s.diag_counters(), [9, 18, 27, 36, 45, 54, 63]);
+        assert_eq!(
+            s.rx_frames, 1000,
+            "counters PLANT_DIAG does not carry are kept whole"
+        );
+        // Never below zero.
+        let s = bridge_since(&BridgeStats::default(), &base);
+        assert_eq!(s.diag_counters(), [0; 7]);
+    }
+
     fn cut_event() -> FaultEvent {
         FaultEvent {
             at: Duration::from_secs(10),
