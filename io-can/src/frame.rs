@@ -65,6 +65,29 @@ pub fn realtime_ns() -> u64 {
     clock_ns(libc::CLOCK_REALTIME)
 }
 
+/// A CLOCK_REALTIME instant (ns since the epoch, e.g. a kernel receive stamp) on the
+/// CLOCK_MONOTONIC axis. The offset between the clocks is read between two monotonic reads;
+/// if a stall (preemption, a VM taking the vCPU) stretched them past 20 µs it is read again
+/// (at most 3 times), so the conversion's error stays within half the tightest bracket rather
+/// than the length of the stall. Allocation-free.
+pub fn realtime_to_monotonic_ns(real_ns: u64) -> u64 {
+    let mut best: Option<(u64, u64, u64)> = None; // (bracket width, mono midpoint, realtime)
+    for _ in 0..3 {
+        let m0 = monotonic_ns();
+        let r = realtime_ns();
+        let m1 = monotonic_ns();
+        let width = m1.saturating_sub(m0);
+        if best.is_none_or(|b| width < b.0) {
+            best = Some((width, m0 + width / 2, r));
+        }
+        if width <= 20_000 {
+            break;
+        }
+    }
+    let (_, mono, real_now) = best.unwrap_or((0, monotonic_ns(), realtime_ns()));
+    mono.saturating_sub(real_now.saturating_sub(real_ns))
+}
+
 fn clock_ns(clock: libc::clockid_t) -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
@@ -78,4 +101,27 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
     (ts.tv_sec as u64)
         .saturating_mul(1_000_000_000)
         .saturating_add(ts.tv_nsec as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn realtime_stamp_maps_to_the_same_age_on_the_monotonic_axis() {
+        let age = 5_000_000;
+        let stamp = realtime_ns() - age;
+        let mono = realtime_to_monotonic_ns(stamp);
+        let now = monotonic_ns();
+        let seen_age = now - mono;
+        // The age is kept to within the time this test takes between its reads (1 ms is
+        // generous; a stamp read as "now" would be off by 5 ms).
+        assert!(
+            (age..age + 1_000_000).contains(&seen_age),
+            "age {seen_age} ns, want {age}"
+        );
+        // A later stamp lands later; a stamp from the future is clamped to now.
+        assert!(realtime_to_monotonic_ns(stamp + 1_000_000) > mono);
+        assert!(realtime_to_monotonic_ns(u64::MAX) <= monotonic_ns());
+    }
 }

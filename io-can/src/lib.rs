@@ -45,7 +45,7 @@ pub use bridge::{
 };
 pub use candump::{CandumpError, CandumpReader, CandumpWriter, Direction, LogRecord, Replay};
 pub use codec::{ByteOrder, Database, DbcError, Decoded, MessageDesc, PackStatus, SignalDesc};
-pub use frame::{monotonic_ns, realtime_ns, Frame};
+pub use frame::{monotonic_ns, realtime_ns, realtime_to_monotonic_ns, Frame};
 pub use layout::{names, Layout};
 pub use sim::{DriverEncoder, PlantDecoder, PlantMessage};
 pub use transport::{

@@ -18,7 +18,7 @@ use socketcan::{
     StandardId,
 };
 
-use crate::frame::{monotonic_ns, realtime_ns, Frame};
+use crate::frame::{monotonic_ns, realtime_to_monotonic_ns, Frame};
 
 /// A frame and when it was received (CLOCK_MONOTONIC ns).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -280,15 +280,12 @@ impl SocketCanTransport {
                     let Some(frame) = from_can(&cf) else {
                         continue; // remote or error frame: not ours
                     };
-                    let mono = monotonic_ns();
                     let timestamp_ns =
                         match ts.socket.and_then(|t| t.duration_since(UNIX_EPOCH).ok()) {
-                            Some(real) => {
-                                let real = u64::try_from(real.as_nanos()).unwrap_or(u64::MAX);
-                                let age = realtime_ns().saturating_sub(real);
-                                mono.saturating_sub(age)
-                            }
-                            None => mono,
+                            Some(real) => realtime_to_monotonic_ns(
+                                u64::try_from(real.as_nanos()).unwrap_or(u64::MAX),
+                            ),
+                            None => monotonic_ns(),
                         };
                     return Ok(Some(RxFrame {
                         frame,
