@@ -256,6 +256,21 @@ impl BridgeStats {
             self.dropped,
         ]
     }
+
+    /// These counters with the PLANT_DIAG ones replaced by `c` (in [`Self::diag_counters`]'s
+    /// order), e.g. to rebase them on a PLANT_DIAG seen earlier.
+    pub fn with_diag_counters(mut self, c: [u64; 7]) -> Self {
+        [
+            self.link_lost_events,
+            self.crc_errors,
+            self.counter_errors,
+            self.dlc_errors,
+            self.unknown_ids,
+            self.range_errors,
+            self.dropped,
+        ] = c;
+        self
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default)]

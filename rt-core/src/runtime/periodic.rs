@@ -27,7 +27,7 @@ thread_local! {
 }
 
 /// Called from a tick closure: the tick computed `n` model steps (more than one when it caught
-/// up after a stall). The compute histogram records the tick's CPU time per model step, so that
+/// up after a stall). The compute histogram records the tick's wall time per model step, so that
 /// it and the budget judge the cost of one period's model, whatever the catching up.
 /// Allocation-free.
 #[inline]

@@ -37,16 +37,11 @@ fn inv(name: &str, pass: bool, figure: String) -> Invariant {
 /// The bridge's counters minus what was counted before the first fault (start-up), taken from a
 /// PLANT_DIAG frame; the counters PLANT_DIAG does not carry are kept whole.
 pub fn bridge_since(stats: &BridgeStats, base: &DiagSample) -> BridgeStats {
-    let b = base.counters.map(u64::from);
-    let mut s = *stats;
-    s.link_lost_events = s.link_lost_events.saturating_sub(b[0]);
-    s.crc_errors = s.crc_errors.saturating_sub(b[1]);
-    s.counter_errors = s.counter_errors.saturating_sub(b[2]);
-    s.dlc_errors = s.dlc_errors.saturating_sub(b[3]);
-    s.unknown_ids = s.unknown_ids.saturating_sub(b[4]);
-    s.range_errors = s.range_errors.saturating_sub(b[5]);
-    s.dropped = s.dropped.saturating_sub(b[6]);
-    s
+    let mut c = stats.diag_counters();
+    for (c, b) in c.iter_mut().zip(base.counters) {
+        *c = c.saturating_sub(u64::from(b));
+    }
+    stats.with_diag_counters(c)
 }
 
 /// What the simulator emulator reports it injected.
