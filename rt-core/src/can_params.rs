@@ -19,6 +19,9 @@ pub struct CanParams {
     pub adas_timeout_ms: f64,
     /// VEHICLE_SPEED older than this is ignored, ms.
     pub speed_timeout_ms: f64,
+    /// With `runtime.chassis = "can"`: a RACK_LOAD older than this makes the chassis step
+    /// stale (the staleness fault and the stand-in rack load take over), ms.
+    pub rack_load_timeout_ms: f64,
     /// Refuse rates whose worst-case bus load exceeds this fraction.
     pub max_bus_load: f64,
     /// Message periods by DBC message name, ms (default: the DBC's GenMsgCycleTime). Outbound
@@ -35,6 +38,7 @@ impl Default for CanParams {
             fade_ms: 100.0,
             adas_timeout_ms: 100.0,
             speed_timeout_ms: 100.0,
+            rack_load_timeout_ms: 30.0,
             max_bus_load: 0.8,
             periods_ms: BTreeMap::new(),
         }
@@ -63,6 +67,13 @@ impl Validate for CanParams {
             prefix,
             "speed_timeout_ms",
             self.speed_timeout_ms,
+            1.0,
+            MAX_MS,
+        )?;
+        in_range(
+            prefix,
+            "rack_load_timeout_ms",
+            self.rack_load_timeout_ms,
             1.0,
             MAX_MS,
         )?;

@@ -335,8 +335,11 @@ impl Link {
             alive: self.alive,
             link_lost: u8::from(inp.link_lost),
             can_faults: inp.can_faults,
-            _pad: [0; 2],
+            // Filled from VEHICLE_SPEED's friction signal once the DBC carries one.
+            road_friction_valid: 0,
+            _pad: 0,
             rx_time_ns: self.p.bridge.last_driver_rx_ns().unwrap_or(0),
+            road_friction: 1.0,
         });
     }
 

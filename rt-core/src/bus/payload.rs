@@ -86,10 +86,15 @@ pub struct DriverCommand {
     pub link_lost: u8,
     /// Fault bits of the source (CAN: the bridge's PS_CanFaults, `io_can::fault`).
     pub can_faults: u16,
+    /// 1 when `road_friction` is valid (CAN: VEHICLE_SPEED's friction signal, fresh).
+    pub road_friction_valid: u8,
     /// Padding, keep zero.
-    pub _pad: [u8; 2],
+    pub _pad: u8,
     /// Monotonic time the command was received, ns (end-to-end latency).
     pub rx_time_ns: u64,
+    /// Road friction seen by the simulator's tyres: a dimensionless scale on every tyre's
+    /// friction coefficient, 1.0 = the configured (dry) road. Used while `road_friction_valid`.
+    pub road_friction: f64,
 }
 payload!(DriverCommand, "driver_command");
 

@@ -99,6 +99,44 @@ pub struct RuntimeParams {
     /// `sync = "can"`: the most the grid moves in one period, µs.
     #[serde(default = "default_sync_max_slew_us")]
     pub sync_max_slew_us: u64,
+    /// What fills the 100 Hz chassis slot ([`ChassisProvider::parse`]): `native` (the built-in
+    /// reduced chassis), `fmu:PATH` (a chassis FMU, FMI 2.0/3.0 co-simulation) or `can` (the
+    /// simulator's own vehicle model sends the rack load, CAN RACK_LOAD).
+    #[serde(default = "default_chassis")]
+    pub chassis: String,
+}
+
+/// `runtime.chassis` values.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChassisProvider {
+    /// The built-in reduced chassis.
+    Native,
+    /// A chassis FMU at this path.
+    Fmu(std::path::PathBuf),
+    /// The simulator's vehicle model over CAN (RACK_LOAD).
+    Can,
+}
+
+impl ChassisProvider {
+    /// Parses a config/CLI value: `native`, `fmu:PATH`, `can`.
+    pub fn parse(s: &str) -> Option<ChassisProvider> {
+        match s {
+            "native" => Some(ChassisProvider::Native),
+            "can" => Some(ChassisProvider::Can),
+            _ => match s.strip_prefix("fmu:") {
+                Some(path) if !path.is_empty() => Some(ChassisProvider::Fmu(path.into())),
+                _ => None,
+            },
+        }
+    }
+    /// The provider's kind as reports name it (`chassis.provider`): `native`, `fmu`, `can`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ChassisProvider::Native => "native",
+            ChassisProvider::Fmu(_) => "fmu",
+            ChassisProvider::Can => "can",
+        }
+    }
 }
 
 /// `runtime.sync` values.
@@ -141,6 +179,10 @@ fn default_sync_max_slew_us() -> u64 {
     20
 }
 
+fn default_chassis() -> String {
+    "native".into()
+}
+
 fn default_true() -> bool {
     true
 }
@@ -174,11 +216,16 @@ impl Default for RuntimeParams {
             sync: default_sync(),
             sync_margin_us: default_sync_margin_us(),
             sync_max_slew_us: default_sync_max_slew_us(),
+            chassis: default_chassis(),
         }
     }
 }
 
 impl RuntimeParams {
+    /// The chassis slot's provider (validated).
+    pub fn chassis_provider(&self) -> ChassisProvider {
+        ChassisProvider::parse(&self.chassis).unwrap_or(ChassisProvider::Native)
+    }
     /// The grid phase mode (validated).
     pub fn grid_sync(&self) -> GridSync {
         GridSync::from_name(&self.sync).unwrap_or(GridSync::Free)
@@ -418,6 +465,14 @@ impl Validate for RuntimeParams {
                 value: self.sync.clone(),
                 reason: "unknown grid sync".into(),
                 allowed: "free, can".into(),
+            });
+        }
+        if ChassisProvider::parse(&self.chassis).is_none() {
+            return Err(ConfigError::Invalid {
+                key: key(prefix, "chassis"),
+                value: self.chassis.clone(),
+                reason: "unknown chassis provider".into(),
+                allowed: "native, fmu:PATH, can".into(),
             });
         }
         // Half a period at most: a frame is then always placed by the shorter way round.
