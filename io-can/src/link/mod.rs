@@ -4,8 +4,8 @@
 //!
 //! # Threads
 //! * `can-link`: its own iceoryx2 node and ports (built inside the thread: ports are not
-//!   `Send`), SCHED_FIFO between the EPAS and the chassis priority on the chassis core when
-//!   the rights allow. It sleeps in one `ppoll` on the transport's descriptor and the EPAS's
+//!   `Send`), SCHED_FIFO between the EPAS and the chassis priority on the EPAS core when
+//!   the rights allow (see `link_spec` for why that core). It sleeps in one `ppoll` on the transport's descriptor and the EPAS's
 //!   tick event ([`rt_core::runtime::TickSync`]):
 //!   - tick event: it reads the new [`EpasStatePayload`], sends STEERING_STATE / RACK_STATE
 //!     (and PLANT_STATUS / PLANT_DIAG when due), then writes the newest [`DriverCommand`];
@@ -514,13 +514,7 @@ pub fn start_with(
     };
     let rt = &config.runtime;
     let period_ns = rt.period_ns();
-    let prio = rt.chassis_priority + (rt.epas_priority.saturating_sub(rt.chassis_priority)) / 2;
-    // On the chassis core (the chassis loop is light: 100 Hz) when the machine has it.
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let core = (rt.chassis_core < cpus).then_some(rt.chassis_core);
-    let mut spec = RtSpec::new("can-link", core, Some(prio.max(1)));
-    spec.lock_memory = rt.lock_memory;
-    spec.prefault_stack_bytes = rt.prefault_stack_kib as usize * 1024;
+    let spec = link_spec(config);
 
     let lock = match (rt.grid_sync(), &sync) {
         (GridSync::Can, Some(_)) => Some(PhaseLock::new(PhaseLockConfig::new(
@@ -599,4 +593,22 @@ fn us3(h: &Histogram<u64>) -> [f64; 3] {
         h.value_at_quantile(0.99) as f64 / 1e3,
         h.max() as f64 / 1e3,
     ]
+}
+
+/// The link thread's placement: SCHED_FIFO between the chassis and the EPAS priority, on the
+/// EPAS core when the machine has it. There the EPAS's tick event wakes the link without an
+/// inter-processor interrupt (a VM exit on a virtual machine), and the link runs the moment
+/// the EPAS loop sleeps. Measured on this 2-vCPU VM (run --can loopback, 10 s, back to back,
+/// two runs each, load ~9): EPAS compute p50 6.1/5.2 us here vs 8.1/8.8 us with the link on
+/// the chassis core, p99 9.5/8.0 vs 11.8/13.8 us; tick-to-wire p50 31.8/27.0 vs 39.0/39.1 us;
+/// EPAS wake-up p50 13.6/11.1 vs 17.3/15.6 us.
+fn link_spec(config: &PlantConfig) -> RtSpec {
+    let rt = &config.runtime;
+    let prio = rt.chassis_priority + (rt.epas_priority.saturating_sub(rt.chassis_priority)) / 2;
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let core = (rt.epas_core < cpus).then_some(rt.epas_core);
+    let mut spec = RtSpec::new("can-link", core, Some(prio.max(1)));
+    spec.lock_memory = rt.lock_memory;
+    spec.prefault_stack_bytes = rt.prefault_stack_kib as usize * 1024;
+    spec
 }

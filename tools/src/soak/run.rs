@@ -518,10 +518,9 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     dcfg.repeat = true;
     dcfg.duration = None;
     dcfg.status_every = Duration::from_secs(3600);
-    // The simulator runs as an ideal one: SCHED_FIFO on the EPAS core below the EPAS loop
-    // (which preempts it within microseconds; the chassis core keeps only the chassis loop and
-    // the CAN link, so the simulator never delays the chassis). Its 1 kHz torque stream then
-    // does not depend on the load of this machine.
+    // The simulator runs as an ideal one (SCHED_FIFO on the chassis core, below the chassis
+    // loop: `can_link::simulator_spec`), so its 1 kHz torque stream does not depend on the load
+    // of this machine.
     // Its end of the link outlives it (kept in `keep`) so the link sees no closed transport.
     let keep: Arc<Mutex<Vec<Box<dyn io_can::Transport + Send>>>> = Arc::default();
     let mut emu = DriveEmulator::new(
@@ -533,19 +532,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let faults = emu.faults();
     let sim_stop = Arc::new(AtomicBool::new(false));
     let sim_stop2 = sim_stop.clone();
-    let sim_spec = {
-        let mut s = RtSpec::new(
-            "can-sim",
-            Some(rt.epas_core),
-            Some(
-                (rt.chassis_priority + 2)
-                    .min(rt.epas_priority.saturating_sub(1))
-                    .max(1),
-            ),
-        );
-        s.lock_memory = rt.lock_memory;
-        s
-    };
+    let sim_spec = can_link::simulator_spec(config);
     let sim = spawn_rt(sim_spec, move |_status| emu.run(&sim_stop2, &mut |_, _| {}))?;
     let t0 = monotonic_now_ns();
     let ns = |d: Duration| t0 + d.as_nanos() as u64;
