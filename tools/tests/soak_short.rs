@@ -243,3 +243,56 @@ fn soak_interrupted_by_sigint_says_so_judges_what_ran_exits_non_zero() {
     assert_eq!(report["verdict"], "INTERRUPTED");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn soak_with_the_epas_loop_made_slower_fails_its_compute_verdict() {
+    // A real regression, made on purpose: 150 us more per EPAS tick (wall time spun inside the
+    // tick, so every tick's compute is at least that). With CI's 100 us budget the compute
+    // verdict must fail, and only the latency verdicts may: the plant still works.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::env::temp_dir().join(format!("steerplant-soak-slow-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .args([
+            "soak",
+            "--duration",
+            "12s",
+            "--faults",
+            "none",
+            "--baseline",
+            "0",
+        ])
+        .args(["--test-slow-epas-us", "150"])
+        .args(["--set", "runtime.epas_compute_budget_us=100"])
+        .args(["--set", "runtime.allowed_compute_overruns=3"])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("running steerplant soak");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(1), "exit status");
+    let j: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("soak.json")).unwrap()).unwrap();
+    assert_eq!(j["verdict"], "FAIL");
+    let failed: Vec<&str> = j["invariants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["pass"] == false)
+        .map(|i| i["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        failed.contains(&"compute time within budget"),
+        "failed: {failed:?}"
+    );
+    assert!(
+        failed
+            .iter()
+            .all(|n| n.contains("within budget") || n.contains("caused by compute")),
+        "only the compute verdicts may fail: {failed:?}"
+    );
+    let p999_ns = j["epas"]["compute_ns"]["p999"].as_f64().unwrap();
+    assert!(p999_ns >= 150e3, "EPAS compute p99.9 {p999_ns} ns");
+    let _ = std::fs::remove_dir_all(&dir);
+}
