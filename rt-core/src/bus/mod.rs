@@ -42,6 +42,10 @@ pub use payload::{
     BoundaryValue, BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload,
     PlantStatusPayload, HISTORY,
 };
+pub use payload::{
+    LoopStatsPayload, LoopWindowStats, TuningRequestPayload, TuningStatePayload,
+    TUNING_MAX_CHANGES, TUNING_SLOTS,
+};
 
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::port::reader::{EntryHandle, Reader};

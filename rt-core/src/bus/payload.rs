@@ -310,3 +310,111 @@ pub struct PlantStatusPayload {
     pub grid_offset_ns: i64,
 }
 payload!(PlantStatusPayload, "plant_status");
+
+/// Parameter changes one [`TuningRequestPayload`] can carry (applied together, at one tick).
+pub const TUNING_MAX_CHANGES: usize = 8;
+/// Slots for tunable parameters in [`TuningStatePayload`] (`runtime::tuning::TUNABLES` uses
+/// the first ones; ids never change meaning, new keys take the next free id).
+pub const TUNING_SLOTS: usize = 16;
+
+/// A live parameter change request (topic `tuning_request`): written by `steerplant set` or a
+/// gateway, read by the EPAS loop at its next tick. `seq` is the request's id (the writer
+/// continues the topic's sequence, so ids grow across senders); the plant answers in
+/// [`TuningStatePayload::request_seq`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::TuningRequestPayload")]
+#[repr(C)]
+pub struct TuningRequestPayload {
+    /// The newest EPAS step the sender saw (informational; the plant applies at its next tick).
+    pub step: u64,
+    /// Publication counter = request id.
+    pub seq: u64,
+    /// Valid entries of `key_ids`/`values` (1..=[`TUNING_MAX_CHANGES`]).
+    pub count: u32,
+    /// Who sent it (free text id, e.g. 1 = `steerplant set`, 2 = the zenoh gateway).
+    pub source: u32,
+    /// Parameter ids (`runtime::tuning::TUNABLES[id]`).
+    pub key_ids: [u32; TUNING_MAX_CHANGES],
+    /// Target values, in the parameter's unit.
+    pub values: [f64; TUNING_MAX_CHANGES],
+}
+payload!(TuningRequestPayload, "tuning_request");
+
+/// The EPAS loop's answer to tuning requests and the live values (topic `tuning_state`),
+/// published when a request was handled and when a ramp has finished.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::TuningStatePayload")]
+#[repr(C)]
+pub struct TuningStatePayload {
+    /// EPAS step of the publication.
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// `seq` of the last request handled (0: none yet).
+    pub request_seq: u64,
+    /// Result of that request: 0 applied, otherwise `runtime::tuning::reject` codes.
+    pub result: u32,
+    /// The change (index in the request) that was rejected.
+    pub rejected_index: u32,
+    /// The model step from which the request's ramps run (the first step computed with it).
+    pub applied_step: u64,
+    /// Ramp length of a change, EPAS steps.
+    pub ramp_steps: u64,
+    /// Changes applied so far in this run.
+    pub changes_total: u64,
+    /// Valid entries of `values`/`targets` (the number of tunables).
+    pub tunables: u64,
+    /// Each tunable's value in use now (mid-ramp or settled), by id.
+    pub values: [f64; TUNING_SLOTS],
+    /// Each tunable's target value, by id.
+    pub targets: [f64; TUNING_SLOTS],
+}
+payload!(TuningStatePayload, "tuning_state");
+
+/// Windowed latency statistics of one loop (part of [`LoopStatsPayload`]), ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::LoopWindowStats")]
+#[repr(C)]
+pub struct LoopWindowStats {
+    /// 1 when this loop runs in the publishing process.
+    pub valid: u64,
+    /// Ticks in the window.
+    pub ticks: u64,
+    /// Wake-up latency (actual - scheduled) p50, p99, max over the window, ns.
+    pub wakeup_p50_ns: u64,
+    pub wakeup_p99_ns: u64,
+    pub wakeup_max_ns: u64,
+    /// Compute time per tick p50, p99, p99.9, max over the window, ns.
+    pub compute_p50_ns: u64,
+    pub compute_p99_ns: u64,
+    pub compute_p999_ns: u64,
+    pub compute_max_ns: u64,
+    /// Overruns (late wake-ups past the next deadline): in the window, and over the run.
+    pub overruns_window: u64,
+    pub overruns_total: u64,
+    /// Periods skipped over the run.
+    pub skipped_total: u64,
+    /// Ticks over the run.
+    pub ticks_total: u64,
+}
+
+/// The loops' live latency (topic `loop_stats`), published by the non-RT reporter thread once
+/// per report interval over the last `window_ns` (no work on the RT threads).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::LoopStatsPayload")]
+#[repr(C)]
+pub struct LoopStatsPayload {
+    /// Highest EPAS step seen by the reporter.
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Monotonic time of the publication, ns.
+    pub time_ns: u64,
+    /// Length of the window the figures cover, ns.
+    pub window_ns: u64,
+    /// The EPAS loop.
+    pub epas: LoopWindowStats,
+    /// The chassis loop.
+    pub chassis: LoopWindowStats,
+}
+payload!(LoopStatsPayload, "loop_stats");

@@ -2,11 +2,12 @@
 //!
 //! All functions work in handwheel-equivalent torque (Nm at the pinion); the sum is converted
 //! to motor torque by the assist path's reduction `motor_per_pinion`, saturated, and realised
-//! by the motor electrics and current loop ([`super::electrics`]):
+//! by the motor electrics and current loop ([`super::electrics`]); `s` is
+//! `assist_gain_scale`, the live steering-feel knob:
 //! ```text
 //! T_tb   = k_sensor * torsion_bar_angle
 //! w_p    = motor_speed / motor_per_pinion                      pinion speed estimate
-//! T_hw   = A(T_tb, v) - c(v) w_p + J_comp dw_p/dt|filtered + T_f tanh(w_p / w_f) + T_ext
+//! T_hw   = s A(T_tb, v) - c(v) w_p + J_comp dw_p/dt|filtered + T_f tanh(w_p / w_f) + T_ext
 //! T_cmd  = sat(T_hw / motor_per_pinion, +-T_max)
 //! T_mot  = mean over the tick of k_t i_q (PMSM + PI current loop at its own rate)
 //! ```
@@ -98,6 +99,13 @@ impl EpasController {
         &self.p
     }
 
+    /// The parameters, to change them between ticks (live tuning). Allocation-free; the
+    /// cached filter coefficient is recomputed at the next step.
+    pub fn params_mut(&mut self) -> &mut ControllerParams {
+        self.coef.dt = f64::NAN;
+        &mut self.p
+    }
+
     /// Clears all internal states (filters, limiter, electrics).
     pub fn reset(&mut self) {
         self.electrics.reset();
@@ -119,7 +127,8 @@ impl EpasController {
         self.external
     }
 
-    /// Assist torque of the map at torsion-bar torque `t_tb` [Nm] and speed `v` [m/s].
+    /// Assist torque of the map at torsion-bar torque `t_tb` [Nm] and speed `v` [m/s]
+    /// (unscaled: `assist_gain_scale` applies on top).
     pub fn assist_map(&self, t_tb: f64, v: f64) -> f64 {
         assist_lookup(&self.p.assist, t_tb, v * 3.6)
     }
@@ -172,7 +181,7 @@ impl EpasController {
 
         let mut terms = ControllerTerms::default();
         if p.assist.enabled {
-            terms.assist = assist_lookup(&p.assist, t_tb, speed * 3.6);
+            terms.assist = p.assist_gain_scale * assist_lookup(&p.assist, t_tb, speed * 3.6);
         }
         if p.damping.enabled {
             terms.damping = -(p.damping.gain + p.damping.gain_per_speed * speed) * w_p;

@@ -63,6 +63,18 @@ pub const IDX_Z_RACK: usize = 7;
 /// Jacobian matrix of the continuous dynamics.
 pub type EpasMatrix = SMatrix<f64, EPAS_STATES, EPAS_STATES>;
 
+/// Mechanics damping values that live tuning may change while the plant runs: they enter only
+/// the constant Jacobian and the forces, which [`EpasMechanics::set_live_damping`] refreshes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LiveDamping {
+    /// `epas.column.torsion_bar_damping` [Nm s/rad].
+    TorsionBar,
+    /// `epas.motor.damping` [Nm s/rad].
+    Motor,
+    /// `epas.rack_friction.sigma2`, the rack's viscous friction [N s/m].
+    RackViscous,
+}
+
 /// Pre-computed constants of the mechanics (all `Copy`).
 #[derive(Clone, Copy, Debug)]
 struct Consts {
@@ -349,6 +361,30 @@ impl EpasMechanics {
     /// Column and rack friction elements (for oracles).
     pub fn friction_elements(&self) -> (LuGre, LuGre) {
         (self.c.col, self.c.rack)
+    }
+
+    /// The damping values live tuning may change ([`LiveDamping`]), in their config units.
+    pub fn live_damping(&self, which: LiveDamping) -> f64 {
+        match which {
+            LiveDamping::TorsionBar => self.c.c_tb,
+            LiveDamping::Motor => self.c.c_m,
+            LiveDamping::RackViscous => self.c.rack.sigma2,
+        }
+    }
+
+    /// Sets one of them between steps (live tuning) and keeps the Jacobian constants and the
+    /// cached forces in step. Allocation-free, fixed cost; non-finite values are ignored.
+    pub fn set_live_damping(&mut self, which: LiveDamping, value: f64) {
+        if !value.is_finite() {
+            return;
+        }
+        match which {
+            LiveDamping::TorsionBar => self.c.c_tb = value,
+            LiveDamping::Motor => self.c.c_m = value,
+            LiveDamping::RackViscous => self.c.rack.sigma2 = value,
+        }
+        self.c.jc = ConstJac::of(&self.c);
+        self.fx = self.forces(&self.x);
     }
 
     #[inline]

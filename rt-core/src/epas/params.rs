@@ -330,7 +330,8 @@ pub struct InertiaCompParams {
 
 impl Validate for InertiaCompParams {
     fn validate(&self, p: &str) -> Result<(), ConfigError> {
-        in_range(p, "inertia", self.inertia, 0.0, 1.0)?;
+        let (lo, hi) = INERTIA_COMP_RANGE;
+        in_range(p, "inertia", self.inertia, lo, hi)?;
         in_range(p, "filter_hz", self.filter_hz, 0.1, 400.0)?;
         Ok(())
     }
@@ -349,7 +350,8 @@ pub struct FrictionCompParams {
 
 impl Validate for FrictionCompParams {
     fn validate(&self, p: &str) -> Result<(), ConfigError> {
-        in_range(p, "torque", self.torque, 0.0, 10.0)?;
+        let (lo, hi) = FRICTION_COMP_TORQUE_RANGE;
+        in_range(p, "torque", self.torque, lo, hi)?;
         positive(p, "speed_scale", self.speed_scale)?;
         Ok(())
     }
@@ -436,6 +438,14 @@ pub struct ControllerParams {
     pub motor_per_pinion: f64,
     /// Motor torque saturation [Nm at the motor shaft].
     pub motor_torque_limit: f64,
+    /// Scale on the whole assist map [-]: 1 = the calibrated map (the live "steering feel"
+    /// knob of `steerplant set`).
+    #[serde(default = "unit_scale")]
+    pub assist_gain_scale: f64,
+    /// Time over which a live parameter change ramps from the old to the new value [ms], so the
+    /// driver feels a drift, not a step (`runtime::tuning`).
+    #[serde(default = "default_tuning_ramp_ms")]
+    pub tuning_ramp_ms: f64,
     pub electrics: ElectricsParams,
     pub assist: AssistParams,
     pub damping: DampingParams,
@@ -449,6 +459,10 @@ impl Validate for ControllerParams {
         positive(p, "torsion_bar_stiffness", self.torsion_bar_stiffness)?;
         in_range(p, "motor_per_pinion", self.motor_per_pinion, 0.1, 1000.0)?;
         positive(p, "motor_torque_limit", self.motor_torque_limit)?;
+        let (lo, hi) = ASSIST_GAIN_SCALE_RANGE;
+        in_range(p, "assist_gain_scale", self.assist_gain_scale, lo, hi)?;
+        let (lo, hi) = TUNING_RAMP_MS_RANGE;
+        in_range(p, "tuning_ramp_ms", self.tuning_ramp_ms, lo, hi)?;
         self.electrics.validate(&key(p, "electrics"))?;
         self.assist.validate(&key(p, "assist"))?;
         self.damping.validate(&key(p, "damping"))?;
@@ -457,6 +471,25 @@ impl Validate for ControllerParams {
         self.external.validate(&key(p, "external"))?;
         Ok(())
     }
+}
+
+/// Allowed `controller.assist_gain_scale` [-]: 0 (no assist, manual steering) to twice the
+/// calibrated map (rationale: the map's boost gain <= 20 at parking doubled; the motor torque
+/// limit caps the force anyway).
+pub const ASSIST_GAIN_SCALE_RANGE: (f64, f64) = (0.0, 2.0);
+/// Allowed `controller.tuning_ramp_ms` [ms]: 0 (a step, for tests) to 10 s.
+pub const TUNING_RAMP_MS_RANGE: (f64, f64) = (0.0, 10_000.0);
+/// Allowed `controller.inertia.inertia` [kg m^2].
+pub const INERTIA_COMP_RANGE: (f64, f64) = (0.0, 1.0);
+/// Allowed `controller.friction.torque` [Nm].
+pub const FRICTION_COMP_TORQUE_RANGE: (f64, f64) = (0.0, 10.0);
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+fn default_tuning_ramp_ms() -> f64 {
+    500.0
 }
 
 impl ControllerParams {

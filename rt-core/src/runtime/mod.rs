@@ -11,6 +11,7 @@
 //! - [`platform`]: kernel, PREEMPT_RT, SCHED_FIFO permission.
 //! - [`baseline`]: cyclictest on the same interval, priority and core.
 //! - [`tick_sync`]: the EPAS tick event and grid phase shared with the CAN link.
+//! - [`tuning`]: live parameter changes over the bus, ramped, recorded and replayable.
 
 pub mod alloc;
 pub mod baseline;
@@ -23,6 +24,7 @@ pub mod stats;
 pub mod thread;
 pub mod tick_sync;
 pub mod timer;
+pub mod tuning;
 
 pub use periodic::{spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
 pub use platform::PlatformFacts;
