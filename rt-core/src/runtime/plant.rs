@@ -51,6 +51,7 @@ use super::stats::StatsReceiver;
 use super::thread::{keep_off_core, SETUP_FAILED};
 use super::tick_sync::TickSync;
 use super::timer::{monotonic_now_ns, Tick};
+use super::tuning::{self, LiveTuning, TuningLog};
 use super::{alloc, signal};
 use crate::bus::HISTORY;
 use crate::bus::{
@@ -249,6 +250,8 @@ pub struct EpasCounters {
     pub tie_rod_force: AtomicU64,
     /// Monotonic time of EPAS step 0, ns.
     pub grid_start_ns: AtomicU64,
+    /// Live parameter changes applied ([`super::tuning`]).
+    pub tuning: Arc<TuningLog>,
 }
 
 /// A snapshot of [`EpasCounters`].
@@ -514,6 +517,12 @@ fn epas_tick_fn(
     let dt2 = setup.dt2();
     let mut stepper = EpasStepper::new(&setup.config, setup.coupling, dt1, dt2);
     let initial_force = Chassis::new(&setup.config.chassis).output().tie_rod_force;
+    let mut live_tuning = LiveTuning::new(
+        &bus,
+        &stepper,
+        tuning::ramp_steps(&setup.config),
+        c.tuning.clone(),
+    )?;
     let use_stand_in = rt.stale_chassis_stand_in;
     let scenario = setup.scenario.clone();
     let scenario_steps = ((scenario.duration_s * 1e6 / rt.period_us as f64).round() as u64).max(1);
@@ -577,6 +586,8 @@ fn epas_tick_fn(
         if t.skipped > 0 {
             overruns += 1;
         }
+        // A live parameter change takes effect from the first model step of this tick.
+        live_tuning.poll(km, t.woke_ns);
         // Driver input of this tick (bus mode): the newest command, sanitised.
         let mut rx_time = 0u64;
         let mut bus_driver = DriverSample {
@@ -683,6 +694,7 @@ fn epas_tick_fn(
                 DriverMode::Scenario => scenario.sample((km % scenario_steps) as f64 * dt1),
                 DriverMode::Bus => bus_driver,
             };
+            live_tuning.before_step(km, &mut stepper);
             let (o, force) = stepper.tick(j as usize, &driver);
             macro_energy += force * o.rack_velocity * dt1;
             out = o;
@@ -1069,6 +1081,10 @@ pub struct PlantRunReport {
     pub interrupted: bool,
     /// Wall time the loops ran, s.
     pub elapsed_s: f64,
+    /// Live parameter changes the EPAS applied, in order ([`super::tuning`]).
+    pub tuning_changes: Vec<tuning::TuningChange>,
+    /// Monotonic time of EPAS step 0, ns (0 without the EPAS here).
+    pub grid_start_ns: u64,
 }
 
 /// A plant found running on a bus prefix ([`live_plant_on`]).
@@ -1220,6 +1236,8 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
         allocator_installed: alloc::is_installed(),
         interrupted,
         elapsed_s,
+        tuning_changes: Vec::new(),
+        grid_start_ns: 0,
     };
     if let Some((r, c)) = epas_res {
         let summary = r?;
@@ -1228,6 +1246,13 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
             report: find("epas").ok_or("no EPAS report")?,
         });
         out.epas_plant = Some(c.snapshot());
+        out.tuning_changes = c.tuning.changes();
+        out.grid_start_ns = c.grid_start_ns.load(Ordering::Relaxed);
+        if let Some(dir) = &opts.out_dir {
+            // Beside the .hlog files: what changed live, replayable (tuning::TuningSchedule).
+            let csv = tuning::changes_csv(&out.tuning_changes, out.grid_start_ns);
+            std::fs::write(dir.join(tuning::CHANGES_CSV), csv).map_err(io)?;
+        }
     }
     if let Some((r, c)) = chassis_res {
         let summary = r?;

@@ -420,6 +420,9 @@ impl TuningChange {
     }
 }
 
+/// The file a run writes its changes to, beside its .hlog files.
+pub const CHANGES_CSV: &str = "tuning_changes.csv";
+
 /// The CSV header of [`TuningChange`] rows (`tuning_changes.csv`).
 pub const CHANGES_CSV_HEADER: &str = "time_s,step,request_seq,key,old,new,ramp_steps";
 
@@ -721,19 +724,16 @@ impl TuningClient {
     /// Attaches to the plant on `prefix` as node `node_name`; refuses when no plant runs there.
     /// `source`: one of [`source`].
     pub fn connect(prefix: &str, node_name: &str, source: u32) -> Result<Self, TuningError> {
-        if super::plant::live_plant_on(prefix)
-            .map_err(|e| {
-                TuningError::Bus(BusError::Iceoryx {
-                    what: "looking for the plant".into(),
-                    detail: e,
-                })
-            })?
-            .is_none()
-        {
+        let bus = Bus::with_node_name(prefix, node_name)?;
+        // Like `plant::live_plant_on`, but a plant in this very process counts (tests, a
+        // gateway inside `steerplant run`).
+        let s = bus.reader::<PlantStatusPayload>()?.read();
+        let due_ns = s.grid_start_ns + s.step * s.period_ns;
+        let running = s.seq != 0 && super::timer::monotonic_now_ns() < due_ns + 1_000_000_000;
+        let state = bus.reader::<TuningStatePayload>()?;
+        if !running || state.read().seq == 0 {
             return Err(TuningError::NoPlant(prefix.into()));
         }
-        let bus = Bus::with_node_name(prefix, node_name)?;
-        let state = bus.reader::<TuningStatePayload>()?;
         Ok(Self { bus, state, source })
     }
 
