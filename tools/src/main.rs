@@ -70,6 +70,12 @@ enum Command {
     /// The EPAS and the chassis as FMI 2.0/3.0 Co-Simulation FMUs.
     #[command(subcommand)]
     Fmu(commands::fmu::FmuCommand),
+    /// Watch a running plant: steering state, faults, live loop latency, CAN link, live
+    /// parameters (terminal view or --json-lines).
+    Monitor(commands::monitor::MonitorArgs),
+    /// Change the steering feel of a running plant (validated, ramped, recorded), e.g.
+    /// `steerplant set controller.assist_gain_scale=1.2`.
+    Set(commands::set::SetArgs),
 }
 
 /// Loads the configuration the global options select.
@@ -95,6 +101,8 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
         Command::Drive(args) => commands::drive::run(args),
+        Command::Monitor(args) => commands::monitor::run(&load_config(cli)?, args),
+        Command::Set(args) => commands::set::run(&load_config(cli)?, args),
         Command::Fmu(command) => {
             if cli.config.is_some() || !cli.set.is_empty() {
                 anyhow::bail!(

@@ -1195,6 +1195,8 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
         ReporterConfig {
             out_dir: opts.out_dir.clone(),
             comment: opts.comment.clone(),
+            // The process with the EPAS publishes the live latency (steerplant monitor).
+            bus_prefix: opts.role.has_epas().then(|| setup.bus_prefix.clone()),
             ..ReporterConfig::default()
         },
         loops,

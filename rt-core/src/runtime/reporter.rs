@@ -3,14 +3,20 @@
 //! Java HistogramLogProcessor with its default output ratio 1e6 → ms), and at the end a
 //! percentile distribution per loop and metric (`<loop>.<metric>.percentiles.txt`, values in µs)
 //! and a percentile table of all loops (`summary.txt`, µs).
+//!
+//! With a bus prefix it also publishes the loops' live latency over the last
+//! [`LIVE_WINDOW_INTERVALS`] intervals ([`LoopStatsPayload`], topic `loop_stats`) once per
+//! interval, for `steerplant monitor`: from this thread, so the RT loops do no extra work.
 
 use super::stats::{
     new_histogram, write_percentile_distribution, LoopCounters, Percentiles, StatsReceiver,
 };
 use super::timer::monotonic_now_ns;
+use crate::bus::{Bus, BusWriter, LoopStatsPayload, LoopWindowStats};
 use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
+use std::collections::VecDeque;
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::PathBuf;
@@ -32,6 +38,8 @@ pub struct ReporterConfig {
     pub comment: String,
     /// How long [`Reporter::finish`] waits for loops that have not closed their channel.
     pub close_timeout: Duration,
+    /// Publish the live latency on this bus prefix ([`LoopStatsPayload`]); `None`: don't.
+    pub bus_prefix: Option<String>,
 }
 
 impl Default for ReporterConfig {
@@ -41,6 +49,7 @@ impl Default for ReporterConfig {
             poll_interval: Duration::from_millis(50),
             comment: String::new(),
             close_timeout: Duration::from_secs(2),
+            bus_prefix: None,
         }
     }
 }
@@ -237,15 +246,20 @@ fn run(
         writers.push(builder.begin_log_with(f, s)?);
     }
 
+    let mut live_stats = cfg.bus_prefix.as_deref().and_then(LiveStats::open);
+    let mut windows: Vec<LiveWindow> = loops.iter().map(|_| LiveWindow::default()).collect();
     let mut closed = vec![false; loops.len()];
     let mut stop_seen: Option<std::time::Instant> = None;
     loop {
         if stop_seen.is_none() && stop.load(Ordering::Acquire) {
             stop_seen = Some(std::time::Instant::now());
         }
+        let mut fresh = false;
         for (i, (_, rx)) in loops.iter_mut().enumerate() {
             let was_closed = rx.is_closed();
             while let Some(iv) = rx.try_recv() {
+                fresh = true;
+                windows[i].push(&iv);
                 let r = &mut reports[i];
                 r.wakeup.add(&iv.wakeup).map_err(hlog_err)?;
                 r.compute.add(&iv.compute).map_err(hlog_err)?;
@@ -277,6 +291,9 @@ fn run(
                 }
             }
             closed[i] |= was_closed;
+        }
+        if let (true, Some(ls)) = (fresh, live_stats.as_mut()) {
+            ls.publish(&loops, &reports, &windows);
         }
         if let Some(t) = stop_seen {
             if closed.iter().all(|c| *c) || t.elapsed() > cfg.close_timeout {
@@ -314,5 +331,109 @@ impl Reporter {
         self.handle
             .join()
             .map_err(|_| io::Error::other("reporter thread panicked"))?
+    }
+}
+
+/// Intervals the live latency of [`LoopStatsPayload`] covers (5 s at the default 1 s).
+pub const LIVE_WINDOW_INTERVALS: usize = 5;
+
+/// One loop's last [`LIVE_WINDOW_INTERVALS`] intervals (wake-up, compute, overruns, span).
+#[derive(Default)]
+struct LiveWindow {
+    intervals: VecDeque<(Histogram<u64>, Histogram<u64>, u64, u64, u64)>,
+}
+
+impl LiveWindow {
+    fn push(&mut self, iv: &super::stats::IntervalStats) {
+        if self.intervals.len() == LIVE_WINDOW_INTERVALS {
+            self.intervals.pop_front();
+        }
+        self.intervals.push_back((
+            iv.wakeup.clone(),
+            iv.compute.clone(),
+            iv.counters.overruns,
+            iv.start_ns,
+            iv.end_ns,
+        ));
+    }
+
+    fn stats(&self, total: &LoopReport) -> (LoopWindowStats, u64) {
+        let (mut wakeup, mut compute) = (new_histogram(), new_histogram());
+        let mut overruns = 0;
+        for (w, c, o, _, _) in &self.intervals {
+            // Same bounds everywhere: adding cannot fail.
+            let _ = wakeup.add(w);
+            let _ = compute.add(c);
+            overruns += o;
+        }
+        let span = match (self.intervals.front(), self.intervals.back()) {
+            (Some(a), Some(b)) => b.4.saturating_sub(a.3),
+            _ => 0,
+        };
+        let (w, c) = (Percentiles::of(&wakeup), Percentiles::of(&compute));
+        let s = LoopWindowStats {
+            valid: 1,
+            ticks: wakeup.len(),
+            wakeup_p50_ns: w.p50,
+            wakeup_p99_ns: w.p99,
+            wakeup_max_ns: w.max,
+            compute_p50_ns: c.p50,
+            compute_p99_ns: c.p99,
+            compute_p999_ns: c.p999,
+            compute_max_ns: c.max,
+            overruns_window: overruns,
+            overruns_total: total.counters.overruns,
+            skipped_total: total.counters.skipped,
+            ticks_total: total.counters.ticks,
+        };
+        (s, span)
+    }
+}
+
+/// The reporter's writer of [`LoopStatsPayload`].
+struct LiveStats {
+    // Field order: the writer drops before its node.
+    writer: BusWriter<LoopStatsPayload>,
+    _bus: Bus,
+}
+
+impl LiveStats {
+    /// Opens the writer; a failure costs only the live view (warned once).
+    fn open(prefix: &str) -> Option<Self> {
+        let node = format!("{}-reporter", prefix.replace('/', "-"));
+        let opened = Bus::with_node_name(prefix, &node)
+            .and_then(|bus| bus.writer::<LoopStatsPayload>().map(|w| (bus, w)));
+        match opened {
+            Ok((bus, writer)) => Some(Self { writer, _bus: bus }),
+            Err(e) => {
+                eprintln!("warning: no live loop statistics on the bus (steerplant monitor): {e}");
+                None
+            }
+        }
+    }
+
+    fn publish(
+        &mut self,
+        loops: &[(String, StatsReceiver)],
+        reports: &[LoopReport],
+        windows: &[LiveWindow],
+    ) {
+        let mut p = LoopStatsPayload {
+            time_ns: monotonic_now_ns(),
+            ..LoopStatsPayload::default()
+        };
+        for (i, (name, _)) in loops.iter().enumerate() {
+            let (stats, span) = windows[i].stats(&reports[i]);
+            p.window_ns = p.window_ns.max(span);
+            match name.as_str() {
+                "epas" => {
+                    p.epas = stats;
+                    p.step = reports[i].last_step;
+                }
+                "chassis" => p.chassis = stats,
+                _ => {}
+            }
+        }
+        self.writer.publish(p);
     }
 }

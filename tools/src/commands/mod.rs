@@ -3,10 +3,12 @@
 pub mod baseline;
 pub mod drive;
 pub mod fmu;
+pub mod monitor;
 pub mod paper;
 pub mod report;
 pub mod rig;
 pub mod run;
+pub mod set;
 pub mod sim;
 pub mod soak;
 
