@@ -397,6 +397,26 @@ fn print_summary(
     );
 }
 
+/// The live parameter changes of the run (`time_s` from the grid start), as in
+/// `tuning_changes.csv`.
+fn tuning_json(report: &PlantRunReport) -> Value {
+    report
+        .tuning_changes
+        .iter()
+        .map(|c| {
+            json!({
+                "time_s": c.time_ns.saturating_sub(report.grid_start_ns) as f64 * 1e-9,
+                "step": c.step,
+                "request_seq": c.request_seq,
+                "key": c.key(),
+                "old": c.old,
+                "new": c.new,
+                "ramp_steps": c.ramp_steps,
+            })
+        })
+        .collect()
+}
+
 fn role_words(role: Role) -> &'static str {
     match role {
         Role::All => "both loops (EPAS and chassis) in this process",
@@ -558,6 +578,17 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
             Err(e) => eprintln!("CAN link: {}", steerplant::error_text::chain(&e)),
         }
     }
+    for c in &report.tuning_changes {
+        println!(
+            "live change: {} {} -> {} from step {} (request {}, ramp {} steps)",
+            c.key(),
+            c.old,
+            c.new,
+            c.step,
+            c.request_seq,
+            c.ramp_steps
+        );
+    }
     println!("reports: {}", args.out.display());
 
     if let Some(path) = &args.json {
@@ -595,6 +626,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
             "baseline": base,
             "baseline_chassis": chassis_base,
             "can": can_json,
+            "tuning_changes": tuning_json(&report),
         });
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
