@@ -1,11 +1,17 @@
 //! The link's latency histograms: recorded on the link thread into preallocated histograms
 //! that circulate over two bounded channels (no allocation, no blocking there), and written
-//! by a non-RT thread into HdrHistogram interval logs (V2 deflate, values in ns).
+//! by a non-RT thread into HdrHistogram interval logs (V2 deflate, values in ns). That thread
+//! also publishes each interval's figures and the link's counters on the bus
+//! ([`CanLinkStatsPayload`], for `steerplant monitor`): nothing more on the link thread.
 
 use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
+use super::LinkLive;
+use rt_core::bus::{Bus, BusWriter, CanLinkStatsPayload};
 use rt_core::runtime::stats::new_histogram;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::io;
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError};
 use std::thread::JoinHandle;
@@ -79,8 +85,11 @@ pub(crate) struct LatencyRecorder {
 }
 
 /// Starts the writer thread; returns the recorder for the link thread.
+/// With `publish` (bus prefix, the link's counters) the writer also publishes
+/// [`CanLinkStatsPayload`] once per interval.
 pub(crate) fn start(
     now_ns: u64,
+    publish: Option<(String, Arc<LinkLive>)>,
 ) -> io::Result<(LatencyRecorder, JoinHandle<io::Result<[SeriesLog; 2]>>)> {
     let (full_tx, full_rx) = sync_channel::<Interval>(2 * SPARES);
     let mut spare_tx = Vec::new();
@@ -102,7 +111,7 @@ pub(crate) fn start(
         .map_err(|_| io::Error::other("latency pool"))?;
     let writer = std::thread::Builder::new()
         .name("can-latency".into())
-        .spawn(move || write_logs(full_rx, spare_tx))?;
+        .spawn(move || write_logs(full_rx, spare_tx, publish))?;
     Ok((
         LatencyRecorder {
             cur: [Box::new(new_histogram()), Box::new(new_histogram())],
@@ -171,10 +180,72 @@ impl LatencyRecorder {
     }
 }
 
+/// The writer of [`CanLinkStatsPayload`] (field order: the writer drops before its node).
+struct StatsPublisher {
+    writer: BusWriter<CanLinkStatsPayload>,
+    _bus: Bus,
+    live: Arc<LinkLive>,
+    next: CanLinkStatsPayload,
+}
+
+impl StatsPublisher {
+    /// A failure costs only the live view (warned once).
+    fn open(prefix: &str, live: Arc<LinkLive>) -> Option<Self> {
+        let node = format!("{}-can-stats", prefix.replace('/', "-"));
+        let opened = Bus::with_node_name(prefix, &node)
+            .and_then(|bus| bus.writer::<CanLinkStatsPayload>().map(|w| (bus, w)));
+        match opened {
+            Ok((bus, writer)) => Some(Self {
+                writer,
+                _bus: bus,
+                live,
+                next: CanLinkStatsPayload::default(),
+            }),
+            Err(e) => {
+                eprintln!("warning: no live CAN figures on the bus (steerplant monitor): {e}");
+                None
+            }
+        }
+    }
+
+    /// Takes one series' interval; publishes once both series of the interval are in.
+    fn take(&mut self, iv: &Interval) {
+        let h = &iv.hist;
+        let q = |p: f64| if h.is_empty() { 0 } else { h.value_at_quantile(p) };
+        let n = &mut self.next;
+        n.interval_ns = iv.end_ns.saturating_sub(iv.start_ns);
+        match iv.series {
+            Series::E2e => {
+                (n.e2e_samples, n.e2e_p50_ns, n.e2e_p99_ns, n.e2e_max_ns) =
+                    (h.len(), q(0.5), q(0.99), h.max());
+            }
+            Series::TickToWire => {
+                (n.tick_to_wire_samples, n.tick_to_wire_p50_ns, n.tick_to_wire_p99_ns) =
+                    (h.len(), q(0.5), q(0.99));
+                n.tick_to_wire_max_ns = h.max();
+                // The last series of an interval (handed over in Series::ALL order).
+                let l = &self.live;
+                let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+                n.frames_in = r(&l.frames_in);
+                n.frames_out = r(&l.frames_out);
+                n.link_lost = r(&l.link_lost);
+                n.link_lost_events = r(&l.link_lost_events);
+                n.crc_errors = r(&l.crc_errors);
+                n.dropped = r(&l.dropped);
+                n.locked = r(&l.locked);
+                n.step += 1;
+                self.writer.publish(*n);
+            }
+        }
+    }
+}
+
 fn write_logs(
     full: Receiver<Interval>,
     spares: [SyncSender<Box<Histogram<u64>>>; 2],
+    publish: Option<(String, Arc<LinkLive>)>,
 ) -> io::Result<[SeriesLog; 2]> {
+    let mut publisher = publish.and_then(|(prefix, live)| StatsPublisher::open(&prefix, live));
     let base_mono = crate::frame::monotonic_ns();
     let base_wall = SystemTime::now();
     let mut totals = [new_histogram(), new_histogram()];
@@ -197,6 +268,9 @@ fn write_logs(
             match full.try_recv() {
                 Ok(mut iv) => {
                     let i = iv.series.index();
+                    if let Some(p) = publisher.as_mut() {
+                        p.take(&iv);
+                    }
                     totals[i]
                         .add(&*iv.hist)
                         .map_err(|e| io::Error::other(e.to_string()))?;

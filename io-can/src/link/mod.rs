@@ -537,10 +537,11 @@ pub fn start_with(
     };
 
     let live = Arc::new(LinkLive::default());
-    let (latency, latency_writer) =
-        latency::start(crate::monotonic_ns()).context("starting the CAN latency writer")?;
-    let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
     let prefix = bus_prefix.to_string();
+    let (latency, latency_writer) =
+        latency::start(crate::monotonic_ns(), Some((prefix.clone(), live.clone())))
+            .context("starting the CAN latency writer")?;
+    let (ready_tx, ready_rx) = sync_channel::<Result<(), String>>(1);
     let node = format!("{}-can", prefix.replace('/', "-"));
     let sink = recorder.as_ref().map(|r| r.sink());
     let parts = worker::Parts {

@@ -43,7 +43,7 @@ pub use payload::{
     PlantStatusPayload, HISTORY,
 };
 pub use payload::{
-    LoopStatsPayload, LoopWindowStats, TuningRequestPayload, TuningStatePayload,
+    CanLinkStatsPayload, LoopStatsPayload, LoopWindowStats, TuningRequestPayload, TuningStatePayload,
     TUNING_MAX_CHANGES, TUNING_SLOTS,
 };
 

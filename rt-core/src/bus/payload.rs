@@ -418,3 +418,39 @@ pub struct LoopStatsPayload {
     pub chassis: LoopWindowStats,
 }
 payload!(LoopStatsPayload, "loop_stats");
+
+/// The CAN link's latency and state (topic `can_link_stats`), published once per latency
+/// interval (1 s) by the link's non-RT latency writer from the histograms the link thread
+/// already hands it: no work on the link thread. Latencies over the last interval, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::CanLinkStatsPayload")]
+#[repr(C)]
+pub struct CanLinkStatsPayload {
+    /// Intervals published (the link's own count; no EPAS step).
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Length of the interval, ns.
+    pub interval_ns: u64,
+    /// DRIVER_TORQUE received -> the answering frame sent: samples, p50, p99, max.
+    pub e2e_samples: u64,
+    pub e2e_p50_ns: u64,
+    pub e2e_p99_ns: u64,
+    pub e2e_max_ns: u64,
+    /// EPAS tick grid instant -> its STEERING_STATE sent: samples, p50, p99, max.
+    pub tick_to_wire_samples: u64,
+    pub tick_to_wire_p50_ns: u64,
+    pub tick_to_wire_p99_ns: u64,
+    pub tick_to_wire_max_ns: u64,
+    /// Frames received and sent so far.
+    pub frames_in: u64,
+    pub frames_out: u64,
+    /// 1 while the link is lost; link-lost events, CRC errors, dropped frames so far.
+    pub link_lost: u64,
+    pub link_lost_events: u64,
+    pub crc_errors: u64,
+    pub dropped: u64,
+    /// 1 while the EPAS grid is phase-locked to the simulator's frames.
+    pub locked: u64,
+}
+payload!(CanLinkStatsPayload, "can_link_stats");

@@ -6,7 +6,7 @@
 
 use anyhow::{bail, Result};
 use rt_core::bus::{
-    Bus, BusReader, ChassisStatePayload, DriverCommand, EpasStatePayload, LoopStatsPayload,
+    Bus, BusReader, CanLinkStatsPayload, ChassisStatePayload, DriverCommand, EpasStatePayload, LoopStatsPayload,
     LoopWindowStats, PlantStatusPayload, TuningStatePayload,
 };
 use rt_core::config::PlantConfig;
@@ -54,15 +54,13 @@ const MONITOR_HELP: &str = "\
                       overruns_total, skipped_total, ticks_total
   window_s            span of those figures, s
   can                 link (none | up | lost), faults (PS_CanFaults bits), frame_age_ms (age of
-                      the newest DriverCommand), rx_to_tick_us_p50/_p99/_max: a frame's
-                      reception to the EPAS tick that used it, sampled by the monitor every
-                      10 ms over the interval
+                      the newest DriverCommand); from the link's last 1 s latency interval:
+                      e2e_us_p50/_p99/_max (DRIVER_TORQUE received -> answering frame sent),
+                      tick_to_wire_us_p50/_p99/_max, e2e_samples; counters frames_in,
+                      frames_out, link_lost_events, crc_errors, dropped; locked (phase lock)
   tuning              every live-tunable key: its value in use (see `steerplant set --help`)
 Exit status: 0 after --count refreshes or Ctrl-C; 2 when no plant runs on the prefix or it
 stopped.";
-
-/// How often the monitor samples the CAN timing between refreshes.
-const SAMPLE_PERIOD: Duration = Duration::from_millis(10);
 
 struct Readers {
     status: BusReader<PlantStatusPayload>,
@@ -71,6 +69,7 @@ struct Readers {
     driver: BusReader<DriverCommand>,
     loops: BusReader<LoopStatsPayload>,
     tuning: BusReader<TuningStatePayload>,
+    can: BusReader<CanLinkStatsPayload>,
 }
 
 fn mode_name(m: u32) -> &'static str {
@@ -120,34 +119,27 @@ fn loop_json(s: &LoopWindowStats) -> Value {
     })
 }
 
-/// rx-to-tick samples of one interval, ns (sorted on use).
-fn quantile(sorted: &[u64], q: f64) -> Option<u64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let i = ((sorted.len() as f64 * q).ceil() as usize).clamp(1, sorted.len()) - 1;
-    Some(sorted[i])
-}
-
 /// One refresh's worth of what the plant shows.
-fn snapshot(r: &Readers, started: Instant, rx_to_tick: &mut Vec<u64>) -> Value {
+fn snapshot(r: &Readers, started: Instant) -> Value {
     let s = r.status.read();
     let e = r.epas.read();
     let c = r.chassis.read();
     let d = r.driver.read();
     let l = r.loops.read();
     let t = r.tuning.read();
-    rx_to_tick.sort_unstable();
-    let link = if d.seq == 0 {
+    let k = r.can.read();
+    let link = if d.seq == 0 && k.seq == 0 {
         "none"
-    } else if d.link_lost != 0 {
+    } else if d.link_lost != 0 || k.link_lost != 0 {
         "lost"
     } else {
         "up"
     };
     let age_ms = (d.seq != 0 && d.rx_time_ns != 0)
         .then(|| monotonic_now_ns().saturating_sub(d.rx_time_ns) as f64 * 1e-6);
-    let q = |x: f64| quantile(rx_to_tick, x).map(us);
+    // Latencies only from an interval that had samples.
+    let lat = |n: u64, v: u64| (k.seq != 0 && n > 0).then(|| us(v));
+    let count = |v: u64| (k.seq != 0).then_some(v);
     let tuning: serde_json::Map<String, Value> = TUNABLES
         .iter()
         .enumerate()
@@ -176,14 +168,22 @@ fn snapshot(r: &Readers, started: Instant, rx_to_tick: &mut Vec<u64>) -> Value {
             "link": link,
             "faults": (d.seq != 0).then_some(d.can_faults),
             "frame_age_ms": age_ms,
-            "rx_to_tick_us_p50": q(0.5),
-            "rx_to_tick_us_p99": q(0.99),
-            "rx_to_tick_us_max": q(1.0),
-            "rx_to_tick_samples": rx_to_tick.len(),
+            "e2e_us_p50": lat(k.e2e_samples, k.e2e_p50_ns),
+            "e2e_us_p99": lat(k.e2e_samples, k.e2e_p99_ns),
+            "e2e_us_max": lat(k.e2e_samples, k.e2e_max_ns),
+            "e2e_samples": count(k.e2e_samples),
+            "tick_to_wire_us_p50": lat(k.tick_to_wire_samples, k.tick_to_wire_p50_ns),
+            "tick_to_wire_us_p99": lat(k.tick_to_wire_samples, k.tick_to_wire_p99_ns),
+            "tick_to_wire_us_max": lat(k.tick_to_wire_samples, k.tick_to_wire_max_ns),
+            "frames_in": count(k.frames_in),
+            "frames_out": count(k.frames_out),
+            "link_lost_events": count(k.link_lost_events),
+            "crc_errors": count(k.crc_errors),
+            "dropped": count(k.dropped),
+            "locked": count(k.locked),
         },
         "tuning": if t.seq != 0 { Value::Object(tuning) } else { Value::Null },
     });
-    rx_to_tick.clear();
     v
 }
 
@@ -252,14 +252,22 @@ fn render(prefix: &str, v: &Value) -> String {
     }
     let can = &v["can"];
     s.push_str(&format!(
-        "\nCAN link {}  faults {}  frame age {} ms  rx->tick p50 {} p99 {} max {} us ({} samples)\n",
+        "\nCAN link {}  faults {}  frame age {} ms  frames in/out {}/{}  lost events {}  CRC errors {}\n  \
+         e2e p50 {} p99 {} max {} us ({} samples)  tick-to-wire p50 {} p99 {} max {} us\n",
         can["link"].as_str().unwrap_or("?"),
         can["faults"],
         num(can, "frame_age_ms"),
-        num(can, "rx_to_tick_us_p50"),
-        num(can, "rx_to_tick_us_p99"),
-        num(can, "rx_to_tick_us_max"),
-        can["rx_to_tick_samples"]
+        can["frames_in"],
+        can["frames_out"],
+        can["link_lost_events"],
+        can["crc_errors"],
+        num(can, "e2e_us_p50"),
+        num(can, "e2e_us_p99"),
+        num(can, "e2e_us_max"),
+        can["e2e_samples"],
+        num(can, "tick_to_wire_us_p50"),
+        num(can, "tick_to_wire_us_p99"),
+        num(can, "tick_to_wire_us_max"),
     ));
     if let Some(t) = v["tuning"].as_object() {
         s.push_str("\nlive parameters\n");
@@ -299,26 +307,23 @@ pub fn run(config: &PlantConfig, args: &MonitorArgs) -> Result<()> {
         driver: bus.reader()?,
         loops: bus.reader()?,
         tuning: bus.reader()?,
+        can: bus.reader()?,
     };
     rt_core::runtime::signal::install_stop_handler()?;
     let terminal = !args.json_lines && std::io::stdout().is_terminal();
     let started = Instant::now();
-    let mut rx_to_tick = Vec::new();
     let mut shown = 0u64;
     let mut last_status = (0u64, Instant::now());
     let mut out = std::io::stdout().lock();
     loop {
+        // One read of each topic per interval; wake every 50 ms only to notice Ctrl-C.
         let next = Instant::now() + args.interval;
         while Instant::now() < next {
             if rt_core::runtime::signal::stop_requested() {
                 return Ok(());
             }
-            // The newest command's reception to the tick that used it.
-            let e = r.epas.read();
-            if e.source_rx_time_ns != 0 && e.tick_scheduled_ns >= e.source_rx_time_ns {
-                rx_to_tick.push(e.tick_scheduled_ns - e.source_rx_time_ns);
-            }
-            std::thread::sleep(SAMPLE_PERIOD.min(next.saturating_duration_since(Instant::now())));
+            let left = next.saturating_duration_since(Instant::now());
+            std::thread::sleep(left.min(Duration::from_millis(50)));
         }
         let seq = r.status.read().seq;
         if seq != last_status.0 {
@@ -326,7 +331,7 @@ pub fn run(config: &PlantConfig, args: &MonitorArgs) -> Result<()> {
         } else if last_status.1.elapsed() > Duration::from_secs(1) {
             bail!("the plant on bus prefix `{prefix}` stopped (no new status for 1 s)");
         }
-        let v = snapshot(&r, started, &mut rx_to_tick);
+        let v = snapshot(&r, started);
         if args.json_lines {
             writeln!(out, "{v}")?;
         } else if terminal {
@@ -350,15 +355,6 @@ pub fn run(config: &PlantConfig, args: &MonitorArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn monitor_quantiles_of_sorted_samples() {
-        let v: Vec<u64> = (1..=100).collect();
-        assert_eq!(quantile(&v, 0.5), Some(50));
-        assert_eq!(quantile(&v, 0.99), Some(99));
-        assert_eq!(quantile(&v, 1.0), Some(100));
-        assert_eq!(quantile(&[], 0.5), None);
-    }
 
     #[test]
     fn monitor_fault_names_follow_the_bits() {
