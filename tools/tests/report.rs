@@ -27,6 +27,7 @@ fn write_loop_logs(dir: &Path, n: u64, slow_compute_ns: u64) -> (Histogram<u64>,
             poll_interval: Duration::from_millis(5),
             comment: "report test: synthetic ticks".into(),
             close_timeout: Duration::from_secs(5),
+            bus_prefix: None,
         },
         vec![("epas".into(), rx)],
     )

@@ -4,16 +4,16 @@
 //! also publishes each interval's figures and the link's counters on the bus
 //! ([`CanLinkStatsPayload`], for `steerplant monitor`): nothing more on the link thread.
 
+use super::LinkLive;
 use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
-use super::LinkLive;
 use rt_core::bus::{Bus, BusWriter, CanLinkStatsPayload};
 use rt_core::runtime::stats::new_histogram;
-use std::sync::atomic::Ordering;
-use std::sync::Arc;
 use std::io;
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime};
 
@@ -211,7 +211,13 @@ impl StatsPublisher {
     /// Takes one series' interval; publishes once both series of the interval are in.
     fn take(&mut self, iv: &Interval) {
         let h = &iv.hist;
-        let q = |p: f64| if h.is_empty() { 0 } else { h.value_at_quantile(p) };
+        let q = |p: f64| {
+            if h.is_empty() {
+                0
+            } else {
+                h.value_at_quantile(p)
+            }
+        };
         let n = &mut self.next;
         n.interval_ns = iv.end_ns.saturating_sub(iv.start_ns);
         match iv.series {
@@ -220,8 +226,11 @@ impl StatsPublisher {
                     (h.len(), q(0.5), q(0.99), h.max());
             }
             Series::TickToWire => {
-                (n.tick_to_wire_samples, n.tick_to_wire_p50_ns, n.tick_to_wire_p99_ns) =
-                    (h.len(), q(0.5), q(0.99));
+                (
+                    n.tick_to_wire_samples,
+                    n.tick_to_wire_p50_ns,
+                    n.tick_to_wire_p99_ns,
+                ) = (h.len(), q(0.5), q(0.99));
                 n.tick_to_wire_max_ns = h.max();
                 // The last series of an interval (handed over in Series::ALL order).
                 let l = &self.live;

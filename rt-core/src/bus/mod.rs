@@ -43,8 +43,8 @@ pub use payload::{
     PlantStatusPayload, HISTORY,
 };
 pub use payload::{
-    CanLinkStatsPayload, LoopStatsPayload, LoopWindowStats, TuningRequestPayload, TuningStatePayload,
-    TUNING_MAX_CHANGES, TUNING_SLOTS,
+    CanLinkStatsPayload, LoopStatsPayload, LoopWindowStats, TuningRequestPayload,
+    TuningStatePayload, TUNING_MAX_CHANGES, TUNING_SLOTS,
 };
 
 use iceoryx2::node::{NodeState, NodeView};

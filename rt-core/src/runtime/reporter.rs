@@ -337,10 +337,19 @@ impl Reporter {
 /// Intervals the live latency of [`LoopStatsPayload`] covers (5 s at the default 1 s).
 pub const LIVE_WINDOW_INTERVALS: usize = 5;
 
-/// One loop's last [`LIVE_WINDOW_INTERVALS`] intervals (wake-up, compute, overruns, span).
+/// What the live window keeps of one interval.
+struct WindowEntry {
+    wakeup: Histogram<u64>,
+    compute: Histogram<u64>,
+    overruns: u64,
+    start_ns: u64,
+    end_ns: u64,
+}
+
+/// One loop's last [`LIVE_WINDOW_INTERVALS`] intervals.
 #[derive(Default)]
 struct LiveWindow {
-    intervals: VecDeque<(Histogram<u64>, Histogram<u64>, u64, u64, u64)>,
+    intervals: VecDeque<WindowEntry>,
 }
 
 impl LiveWindow {
@@ -348,26 +357,26 @@ impl LiveWindow {
         if self.intervals.len() == LIVE_WINDOW_INTERVALS {
             self.intervals.pop_front();
         }
-        self.intervals.push_back((
-            iv.wakeup.clone(),
-            iv.compute.clone(),
-            iv.counters.overruns,
-            iv.start_ns,
-            iv.end_ns,
-        ));
+        self.intervals.push_back(WindowEntry {
+            wakeup: iv.wakeup.clone(),
+            compute: iv.compute.clone(),
+            overruns: iv.counters.overruns,
+            start_ns: iv.start_ns,
+            end_ns: iv.end_ns,
+        });
     }
 
     fn stats(&self, total: &LoopReport) -> (LoopWindowStats, u64) {
         let (mut wakeup, mut compute) = (new_histogram(), new_histogram());
         let mut overruns = 0;
-        for (w, c, o, _, _) in &self.intervals {
+        for e in &self.intervals {
             // Same bounds everywhere: adding cannot fail.
-            let _ = wakeup.add(w);
-            let _ = compute.add(c);
-            overruns += o;
+            let _ = wakeup.add(&e.wakeup);
+            let _ = compute.add(&e.compute);
+            overruns += e.overruns;
         }
         let span = match (self.intervals.front(), self.intervals.back()) {
-            (Some(a), Some(b)) => b.4.saturating_sub(a.3),
+            (Some(a), Some(b)) => b.end_ns.saturating_sub(a.start_ns),
             _ => 0,
         };
         let (w, c) = (Percentiles::of(&wakeup), Percentiles::of(&compute));

@@ -6,8 +6,8 @@
 
 use anyhow::{bail, Result};
 use rt_core::bus::{
-    Bus, BusReader, CanLinkStatsPayload, ChassisStatePayload, DriverCommand, EpasStatePayload, LoopStatsPayload,
-    LoopWindowStats, PlantStatusPayload, TuningStatePayload,
+    Bus, BusReader, CanLinkStatsPayload, ChassisStatePayload, DriverCommand, EpasStatePayload,
+    LoopStatsPayload, LoopWindowStats, PlantStatusPayload, TuningStatePayload,
 };
 use rt_core::config::PlantConfig;
 use rt_core::runtime::plant::{fault, live_plant_on};
@@ -163,7 +163,7 @@ fn snapshot(r: &Readers, started: Instant) -> Value {
         "vehicle_speed_m_s": e.vehicle_speed,
         "epas": loop_json(&l.epas),
         "chassis": loop_json(&l.chassis),
-        "window_s": (l.seq != 0).then(|| l.window_ns as f64 * 1e-9),
+        "window_s": (l.seq != 0).then_some(l.window_ns as f64 * 1e-9),
         "can": {
             "link": link,
             "faults": (d.seq != 0).then_some(d.can_faults),

@@ -904,6 +904,61 @@ pub fn generate(dir: &Path, budgets: &Budgets) -> Result<ReportSummary> {
     })
 }
 
+/// "Live parameter changes": the run's `tuning_changes.csv` (written by `steerplant run`), one
+/// row per change; nothing when the file is absent (older runs, chassis-only roles).
+fn tuning_blocks(dir: &Path, blocks: &mut Vec<Block>) -> Result<()> {
+    use rt_core::runtime::tuning;
+    let path = dir.join(tuning::CHANGES_CSV);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(());
+    };
+    let changes = tuning::parse_changes_csv(&text).map_err(anyhow::Error::msg)?;
+    blocks.push(Block::Heading(2, "Live parameter changes".into()));
+    if changes.is_empty() {
+        blocks.push(Block::Para(
+            "None: the run kept its configured parameters (`steerplant set` changes them live)."
+                .into(),
+        ));
+        return Ok(());
+    }
+    blocks.push(Block::Para(format!(
+        "{} change(s) from `steerplant set` or the gateway, each ramped linearly from the old \
+         to the new value over its ramp, starting at the step given (the first model step \
+         computed with it); from {}: replayable offline bit for bit (`TuningSchedule`).",
+        changes.len(),
+        tuning::CHANGES_CSV
+    )));
+    let rows = changes
+        .iter()
+        .map(|c| {
+            vec![
+                format!("{:.3}", c.time_ns as f64 * 1e-9),
+                c.step.to_string(),
+                c.request_seq.to_string(),
+                c.key().to_string(),
+                format!("{:?}", c.old),
+                format!("{:?}", c.new),
+                c.ramp_steps.to_string(),
+            ]
+        })
+        .collect();
+    blocks.push(Block::Table(
+        [
+            "time_s",
+            "step",
+            "request",
+            "key",
+            "old",
+            "new",
+            "ramp_steps",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+    ));
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -981,59 +1036,4 @@ mod tests {
         let s = vec![series_with("compute", "epas", &[25_000; 1000])];
         assert_eq!(verdict(&s, &info, &b)[0].pass, Some(false));
     }
-}
-
-/// "Live parameter changes": the run's `tuning_changes.csv` (written by `steerplant run`), one
-/// row per change; nothing when the file is absent (older runs, chassis-only roles).
-fn tuning_blocks(dir: &Path, blocks: &mut Vec<Block>) -> Result<()> {
-    use rt_core::runtime::tuning;
-    let path = dir.join(tuning::CHANGES_CSV);
-    let Ok(text) = std::fs::read_to_string(&path) else {
-        return Ok(());
-    };
-    let changes = tuning::parse_changes_csv(&text).map_err(anyhow::Error::msg)?;
-    blocks.push(Block::Heading(2, "Live parameter changes".into()));
-    if changes.is_empty() {
-        blocks.push(Block::Para(
-            "None: the run kept its configured parameters (`steerplant set` changes them live)."
-                .into(),
-        ));
-        return Ok(());
-    }
-    blocks.push(Block::Para(format!(
-        "{} change(s) from `steerplant set` or the gateway, each ramped linearly from the old \
-         to the new value over its ramp, starting at the step given (the first model step \
-         computed with it); from {}: replayable offline bit for bit (`TuningSchedule`).",
-        changes.len(),
-        tuning::CHANGES_CSV
-    )));
-    let rows = changes
-        .iter()
-        .map(|c| {
-            vec![
-                format!("{:.3}", c.time_ns as f64 * 1e-9),
-                c.step.to_string(),
-                c.request_seq.to_string(),
-                c.key().to_string(),
-                format!("{:?}", c.old),
-                format!("{:?}", c.new),
-                c.ramp_steps.to_string(),
-            ]
-        })
-        .collect();
-    blocks.push(Block::Table(
-        [
-            "time_s",
-            "step",
-            "request",
-            "key",
-            "old",
-            "new",
-            "ramp_steps",
-        ]
-        .map(String::from)
-        .to_vec(),
-        rows,
-    ));
-    Ok(())
 }
