@@ -31,6 +31,7 @@ fn main() {
         external_request: 0.0,
         external_enable: true,
         vehicle_speed: 22.0,
+        road_friction: 1.0,
     };
     let native = best_of(|| {
         let mut s = EpasStepper::new(&config, Coupling::ZeroOrderHold, 1e-3, 1e-3);

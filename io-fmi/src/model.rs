@@ -207,7 +207,7 @@ impl Simulation {
             }
             ModelKind::Chassis => {
                 let stepper = chassis_stepper(config, 1);
-                let output = stepper.chassis.output();
+                let output = stepper.output();
                 Simulation::Chassis {
                     config: Box::new(config.clone()),
                     stepper,
@@ -234,6 +234,7 @@ impl Simulation {
                     // An enabled zero request is the same as none (the limiter's target is 0).
                     external_enable: true,
                     vehicle_speed: inputs[2],
+                    road_friction: 1.0,
                 };
                 for j in 0..ticks as usize {
                     stepper.tick(j, &driver);
@@ -249,11 +250,17 @@ impl Simulation {
                     // Another step length: a stepper for it, carrying the chassis over (the
                     // zero-order hold keeps nothing else between steps).
                     let mut resized = chassis_stepper(config, ticks);
-                    resized.chassis = stepper.chassis.clone();
+                    resized.model = stepper.model.clone();
                     *stepper = resized;
                     *ticks_per_step = ticks;
                 }
-                *output = stepper.macro_step(inputs[1], inputs[0], inputs[2]).0;
+                // The native chassis does not fail a step; keep the last output if it did.
+                let road_friction = inputs.get(3).copied().unwrap_or(1.0);
+                if let Ok((out, _)) =
+                    stepper.macro_step(inputs[1], inputs[0], inputs[2], road_friction)
+                {
+                    *output = out;
+                }
             }
         }
     }

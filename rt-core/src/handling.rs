@@ -58,7 +58,7 @@ impl Vehicle {
     fn new(config: &PlantConfig, kmh: f64) -> Self {
         let epas = EpasStepper::new(config, Coupling::ZeroOrderHold, DT, DT);
         let chassis = ChassisStepper::new(config, Coupling::ZeroOrderHold, DT);
-        let chassis_out = chassis.chassis.output();
+        let chassis_out = chassis.output();
         Self {
             epas,
             chassis,
@@ -80,15 +80,23 @@ impl Vehicle {
         self.epas
             .on_boundary(self.chassis_out.tie_rod_force, self.chassis_energy);
         let boundary = self.epas.output();
-        let (out, energy) =
-            self.chassis
-                .macro_step(boundary.rack_velocity, boundary.rack_position, self.speed);
+        // The native chassis does not fail a step.
+        let (out, energy) = self
+            .chassis
+            .macro_step(
+                boundary.rack_velocity,
+                boundary.rack_position,
+                self.speed,
+                1.0,
+            )
+            .unwrap_or((self.chassis_out, 0.0));
         self.chassis_energy = energy;
         let driver = DriverSample {
             steering_torque: torque,
             external_request: 0.0,
             external_enable: false,
             vehicle_speed: self.speed,
+            road_friction: 1.0,
         };
         let (e, _) = self.epas.tick(0, &driver);
         self.chassis_out = out;

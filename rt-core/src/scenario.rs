@@ -30,6 +30,11 @@ pub struct Scenario {
     /// Lane-keeping-aid style external torque request (handwheel-equivalent Nm); none by default.
     #[serde(default)]
     pub external_request: Option<Profile>,
+    /// Change of the road friction scale from the configured road's 1.0 (e.g. a step of
+    /// -0.7 onto a wet road at 0.3); none by default. The chassis clamps the scale to
+    /// [`crate::chassis::ROAD_FRICTION_RANGE`].
+    #[serde(default)]
+    pub road_friction_change: Option<Profile>,
 }
 
 /// A scalar signal over time.
@@ -191,6 +196,9 @@ impl Validate for Scenario {
         if let Some(request) = &self.external_request {
             request.validate_at(&config::key(prefix, "external_request"))?;
         }
+        if let Some(change) = &self.road_friction_change {
+            change.validate_at(&config::key(prefix, "road_friction_change"))?;
+        }
         Ok(())
     }
 }
@@ -208,7 +216,13 @@ impl Scenario {
             external_request: self.external_request.map_or(0.0, |p| p.value(t)),
             external_enable: self.external_request.is_some(),
             vehicle_speed: self.vehicle_speed(),
+            road_friction: self.road_friction(t),
         }
+    }
+
+    /// Road friction scale at time `t` (1.0 = the configured road).
+    pub fn road_friction(&self, t: f64) -> f64 {
+        1.0 + self.road_friction_change.map_or(0.0, |p| p.value(t))
     }
 
     /// Parses and validates a scenario file's text; `origin` names it in errors.
@@ -242,7 +256,7 @@ impl Scenario {
 }
 
 /// The simulator side's inputs at one instant.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriverSample {
     /// Steering-wheel torque, Nm.
     pub steering_torque: f64,
@@ -251,6 +265,21 @@ pub struct DriverSample {
     pub external_enable: bool,
     /// Vehicle speed, m/s.
     pub vehicle_speed: f64,
+    /// Scale on every tyre's friction coefficient (1.0 = the configured road).
+    pub road_friction: f64,
+}
+
+impl Default for DriverSample {
+    /// No torque, standstill, the configured road.
+    fn default() -> Self {
+        Self {
+            steering_torque: 0.0,
+            external_request: 0.0,
+            external_enable: false,
+            vehicle_speed: 0.0,
+            road_friction: 1.0,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -58,6 +58,8 @@ pub struct BoundaryValue {
     pub vehicle_speed: f64,
     /// Rack position, m.
     pub rack_position: f64,
+    /// Road friction scale the driver command carried (1.0 = the configured road).
+    pub road_friction: f64,
 }
 
 /// What the simulator (driver) commands: from CAN or a built-in scenario.
@@ -153,6 +155,11 @@ pub struct EpasStatePayload {
     /// from a real-time loop): the CAN link measures tick-to-wire and the phase of the
     /// simulator's frames against it.
     pub tick_scheduled_ns: u64,
+    /// Road friction scale at `boundary_step` (1.0 = the configured road); appended after the
+    /// original layout so that readers mapping the older fields keep working.
+    pub boundary_road_friction: f64,
+    /// Road friction scales of the history's boundaries, newest first.
+    pub history_road_friction: [f64; HISTORY],
 }
 payload!(EpasStatePayload, "epas_state");
 
@@ -163,7 +170,9 @@ impl EpasStatePayload {
         self.boundary_rack_velocity = value.rack_velocity;
         self.boundary_vehicle_speed = value.vehicle_speed;
         self.boundary_rack_position = value.rack_position;
+        self.boundary_road_friction = value.road_friction;
         push_front(&mut self.history_step, step);
+        push_front(&mut self.history_road_friction, value.road_friction);
         push_front(&mut self.history_rack_velocity, value.rack_velocity);
         push_front(&mut self.history_vehicle_speed, value.vehicle_speed);
         push_front(&mut self.history_rack_position, value.rack_position);
@@ -176,6 +185,8 @@ impl EpasStatePayload {
         self.boundary_rack_velocity = from.boundary_rack_velocity;
         self.boundary_vehicle_speed = from.boundary_vehicle_speed;
         self.boundary_rack_position = from.boundary_rack_position;
+        self.boundary_road_friction = from.boundary_road_friction;
+        self.history_road_friction = from.history_road_friction;
         self.history_len = from.history_len;
         self.history_step = from.history_step;
         self.history_rack_velocity = from.history_rack_velocity;
@@ -192,6 +203,7 @@ impl EpasStatePayload {
                 rack_velocity: self.history_rack_velocity[i],
                 vehicle_speed: self.history_vehicle_speed[i],
                 rack_position: self.history_rack_position[i],
+                road_friction: self.history_road_friction[i],
             })
     }
 

@@ -36,11 +36,13 @@
 
 pub mod kinematics;
 pub mod params;
+pub mod slot;
 pub mod tyre;
 pub mod vehicle;
 
 pub use kinematics::SteeringKinematics;
 pub use params::{ChassisParams, SteeringParams, TyreParams};
+pub use slot::{ChassisModel, NativeChassis, SlotInput, SlotStep, StepFault};
 pub use tyre::Tyre;
 pub use vehicle::Chassis;
 

@@ -20,6 +20,8 @@ pub struct Tyre {
     /// Cornering stiffness at `fz0`, N/rad.
     pub k0: f64,
     mu: f64,
+    /// The configured road's friction coefficient; `mu` is it times the road friction scale.
+    mu_configured: f64,
     mu_load: f64,
     c: f64,
     e: f64,
@@ -37,6 +39,7 @@ impl Tyre {
             fz0,
             k0,
             mu: p.friction,
+            mu_configured: p.friction,
             mu_load: p.friction_load_sensitivity,
             c: p.shape_factor,
             e: p.curvature_factor,
@@ -48,6 +51,12 @@ impl Tyre {
     }
 
     /// Peak friction coefficient at load `fz` (floored at 5 % of the nominal).
+    /// Scales the friction coefficient to `scale` times the configured road's (1.0 gives
+    /// back exactly the configured coefficient).
+    pub fn set_road_friction(&mut self, scale: f64) {
+        self.mu = self.mu_configured * scale;
+    }
+
     #[inline]
     pub fn friction(&self, fz: f64) -> f64 {
         let dfz = fz / self.fz0 - 1.0;

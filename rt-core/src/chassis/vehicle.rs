@@ -48,6 +48,8 @@ pub struct Chassis {
     jack_caster: f64,
     x: ChassisVector,
     last_input: ChassisInput,
+    /// Scale on every tyre's friction coefficient (1.0 = the configured road).
+    road_friction: f64,
     /// `eval(x, last_input)`, kept in step with both: `output` returns it, and the next step's
     /// first RK4 stage reuses its derivatives when the vehicle speed is unchanged (the rack
     /// velocity enters only `d rack / dt`).
@@ -92,6 +94,7 @@ impl Chassis {
             jack_caster: p.steering.scrub_radius * p.steering.caster_angle.sin(),
             x: ChassisVector::zeros(),
             last_input: ChassisInput::default(),
+            road_friction: 1.0,
             at_x: Eval::default(),
         };
         c.at_x = c.eval(&c.x, &c.last_input);
@@ -100,9 +103,32 @@ impl Chassis {
 
     /// Back at rest on the straight line, as [`Chassis::new`] builds it, without allocating.
     pub fn reset_to_rest(&mut self) {
+        self.apply_road_friction(1.0);
         self.x = ChassisVector::zeros();
         self.last_input = ChassisInput::default();
         self.at_x = self.eval(&self.x, &self.last_input);
+    }
+
+    /// Puts every tyre on a road of `scale` times the configured friction coefficient (1.0:
+    /// the configured road; the caller bounds it, see [`super::slot::sane_road_friction`]).
+    /// Takes effect from the current state on.
+    pub fn set_road_friction(&mut self, scale: f64) {
+        if scale != self.road_friction {
+            self.apply_road_friction(scale);
+            self.at_x = self.eval(&self.x, &self.last_input);
+        }
+    }
+
+    /// The current road friction scale.
+    pub fn road_friction(&self) -> f64 {
+        self.road_friction
+    }
+
+    fn apply_road_friction(&mut self, scale: f64) {
+        self.road_friction = scale;
+        for t in &mut self.tyres {
+            t.set_road_friction(scale);
+        }
     }
 
     /// The parameters the chassis was built from.

@@ -121,9 +121,16 @@ pub fn run_with_faults(
                     chassis = ChassisStepper::new(config, coupling, dt2);
                     was_out = false;
                 }
-                let (c, energy) =
-                    chassis.macro_step(e.rack_velocity, e.rack_position, driver.vehicle_speed);
-                pending = Some((c.tie_rod_force, energy));
+                // A failed step (not the native chassis) leaves boundary m+1 stale.
+                pending = chassis
+                    .macro_step(
+                        e.rack_velocity,
+                        e.rack_position,
+                        driver.vehicle_speed,
+                        driver.road_friction,
+                    )
+                    .ok()
+                    .map(|(c, energy)| (c.tie_rod_force, energy));
             }
         }
         let (o, f) = epas.tick(k % n, &driver);

@@ -20,6 +20,7 @@ pub mod stand_in;
 pub use coupling::{Coupling, CouplingPredictor};
 pub use stand_in::{RackLoadGradient, RackLoadStandIn};
 
+use crate::chassis::slot::{sane_road_friction, ChassisModel, NativeChassis, SlotInput, StepFault};
 use crate::chassis::{Chassis, ChassisInput, ChassisOutput, CHASSIS_STATES};
 use crate::config::PlantConfig;
 use crate::epas::{
@@ -169,6 +170,8 @@ pub struct Trace {
     /// True when the run blew up (non-finite or absurd state, or the coupling's energy error
     /// exceeded the energy it carried) and was stopped there.
     pub diverged: bool,
+    /// Macro steps the chassis model failed (held the last output): 0 with the native chassis.
+    pub stale_chassis_steps: u64,
 }
 
 /// Macro steps over which the energy-based instability check sums.
@@ -198,7 +201,7 @@ pub const STUDY_SIGNALS: [(&str, SignalPick); 4] = [
     ("vy", |s| s.chassis.lateral_velocity),
 ];
 
-/// Runs one case of a scenario from rest.
+/// Runs one case of a scenario from rest, with the native chassis.
 pub fn run(config: &PlantConfig, scenario: &Scenario, case: &Case) -> Trace {
     match case.scheme {
         Scheme::Mono { comm_us, rtol } => run_mono(config, scenario, case, comm_us, rtol),
@@ -206,7 +209,36 @@ pub fn run(config: &PlantConfig, scenario: &Scenario, case: &Case) -> Trace {
             dt1_us,
             dt2_us,
             coupling,
-        } => run_jacobi(config, scenario, case, dt1_us, dt2_us, coupling),
+        } => {
+            let chassis = ChassisStepper::new(config, coupling, dt2_us as f64 * 1e-6);
+            run_jacobi(config, scenario, case, dt1_us, dt2_us, chassis)
+        }
+    }
+}
+
+/// Runs one Jacobi case of a scenario with `model` in the chassis slot (from rest: a freshly
+/// built model). A mono case integrates the native chassis' derivatives in one solver and
+/// cannot take another model: refused.
+pub fn run_with_chassis<M: ChassisModel>(
+    config: &PlantConfig,
+    scenario: &Scenario,
+    case: &Case,
+    model: M,
+) -> Result<Trace, String> {
+    match case.scheme {
+        Scheme::Mono { .. } => Err(format!(
+            "case {} is a monolithic reference: it integrates the native chassis in one solver \
+             and cannot run another chassis model (use a Jacobi case, CS-1..CS-5)",
+            case.name
+        )),
+        Scheme::Jacobi {
+            dt1_us,
+            dt2_us,
+            coupling,
+        } => {
+            let chassis = ChassisStepper::with_model(model, coupling, dt2_us as f64 * 1e-6);
+            Ok(run_jacobi(config, scenario, case, dt1_us, dt2_us, chassis))
+        }
     }
 }
 
@@ -262,72 +294,85 @@ fn plant_input(d: &DriverSample, tie_rod_force: f64) -> PlantInput {
 }
 
 /// The chassis side of a Jacobi coupling: one macro step at a time, its rack-velocity input
-/// predicted from the values received at macro-step boundaries. Used offline and by the
-/// real-time chassis loop, so both compute bit-identical steps.
+/// predicted from the values received at macro-step boundaries, the model in the chassis slot
+/// ([`ChassisModel`]: the native chassis by default, an imported FMU through
+/// [`ChassisStepper::with_model`]). Used offline and by the real-time chassis loop, so both
+/// compute bit-identical steps.
 #[derive(Clone, Debug)]
-pub struct ChassisStepper {
-    pub chassis: Chassis,
+pub struct ChassisStepper<M: ChassisModel = NativeChassis> {
+    pub model: M,
     rack_velocity: CouplingPredictor,
     macro_step: f64,
-    /// `runtime.anchor_chassis_rack_position`.
-    anchor: bool,
 }
 
-impl ChassisStepper {
+impl ChassisStepper<NativeChassis> {
+    /// The native chassis of `config` (anchored per `runtime.anchor_chassis_rack_position`).
     pub fn new(config: &PlantConfig, coupling: Coupling, macro_step: f64) -> Self {
+        Self::with_model(
+            crate::chassis::slot::native_model(config),
+            coupling,
+            macro_step,
+        )
+    }
+}
+
+impl<M: ChassisModel> ChassisStepper<M> {
+    /// `model` in the slot, stepped every `macro_step` s.
+    pub fn with_model(model: M, coupling: Coupling, macro_step: f64) -> Self {
         Self {
-            chassis: Chassis::new(&config.chassis),
+            model,
             rack_velocity: CouplingPredictor::new(coupling, macro_step),
             macro_step,
-            anchor: config.runtime.anchor_chassis_rack_position,
         }
     }
 
-    /// Advances one macro step from the rack velocity and position received at its start.
-    /// Returns the chassis output at the step's end and the power-bond energy the chassis took
-    /// in over the step (tie-rod force x the rack velocity it used, J).
+    /// Advances one macro step from the rack velocity and position received at its start and
+    /// the road friction scale. Returns the chassis output at the step's end and the
+    /// power-bond energy the chassis took in over the step (tie-rod force x the rack velocity
+    /// it used, J), or the fault that makes it a stale step (nothing to publish).
     ///
-    /// The chassis integrates the rack velocity within the step (the paper's coupling); with
-    /// `runtime.anchor_chassis_rack_position` it starts each step from the EPAS's rack
-    /// position: integrated alone over many steps, its position drifts from the EPAS's by the
-    /// accumulated hold error of every transient (0.1 to 0.6 mm after a start or a rejoin,
-    /// measured), a tie-rod force bias that never decays.
+    /// The chassis integrates the rack velocity within the step (the paper's coupling); the
+    /// native model anchors its rack position at the step's start
+    /// (`runtime.anchor_chassis_rack_position`, see [`NativeChassis`]).
     pub fn macro_step(
         &mut self,
         rack_velocity: f64,
         rack_position: f64,
         vehicle_speed: f64,
-    ) -> (ChassisOutput, f64) {
-        if self.anchor && rack_position.is_finite() {
-            let mut state = self.chassis.state();
-            state[crate::chassis::idx::RACK_POSITION] = rack_position;
-            self.chassis.set_state(&state);
-        }
+        road_friction: f64,
+    ) -> Result<(ChassisOutput, f64), StepFault> {
         self.rack_velocity.push(rack_velocity);
         let v = self.rack_velocity.mean();
-        let force_before = self.chassis.output().tie_rod_force;
-        let out = self.chassis.step(
-            &ChassisInput {
+        let step = self.model.step(
+            &SlotInput {
                 rack_velocity: v,
+                rack_position,
                 vehicle_speed,
+                road_friction,
             },
             self.macro_step,
-        );
+        )?;
         // Trapezoidal power integral over the step (the velocity is constant over it).
-        let energy = 0.5 * (force_before + out.tie_rod_force) * v * self.macro_step;
-        (out, energy)
+        let energy =
+            0.5 * (step.tie_rod_force_at_start + step.output.tie_rod_force) * v * self.macro_step;
+        Ok((step.output, energy))
     }
 
     /// Back to the state [`ChassisStepper::new`] builds (chassis at rest, nothing received),
-    /// without allocating: a chassis restarting inside a running loop.
-    pub fn restart_from_rest(&mut self) {
-        self.chassis.reset_to_rest();
+    /// without allocating for the native model: a chassis restarting inside a running loop.
+    pub fn restart_from_rest(&mut self) -> Result<(), StepFault> {
         self.rack_velocity.reset();
+        self.model.restart_from_rest()
     }
 
     /// The (constant) rack velocity the chassis uses over the current macro step.
     pub fn rack_velocity_used(&self) -> f64 {
         self.rack_velocity.mean()
+    }
+
+    /// The model's current output.
+    pub fn output(&self) -> ChassisOutput {
+        self.model.output()
     }
 }
 
@@ -390,13 +435,13 @@ impl EpasStepper {
     }
 }
 
-fn run_jacobi(
+fn run_jacobi<M: ChassisModel>(
     config: &PlantConfig,
     scenario: &Scenario,
     case: &Case,
     dt1_us: u32,
     dt2_us: u32,
-    coupling: Coupling,
+    mut chassis: ChassisStepper<M>,
 ) -> Trace {
     assert!(
         dt1_us == RECORD_US && dt2_us.is_multiple_of(dt1_us),
@@ -407,15 +452,20 @@ fn run_jacobi(
     let ticks_per_macro = (dt2_us / dt1_us) as usize;
     let macro_steps = steps_of(scenario.duration_s, dt2_us);
 
+    let coupling = match case.scheme {
+        Scheme::Jacobi { coupling, .. } => coupling,
+        Scheme::Mono { .. } => Coupling::ZeroOrderHold,
+    };
     let mut epas = EpasStepper::new(config, coupling, dt1, dt2);
-    let mut chassis = ChassisStepper::new(config, coupling, dt2);
     let mut samples = Vec::with_capacity(macro_steps * ticks_per_macro + 1);
     let mut energy_residual = 0.0;
     let mut diverged = false;
     let mut watch = InstabilityWatch::new(config);
 
-    let mut chassis_out = chassis.chassis.output();
+    let mut chassis_out = chassis.output();
     let mut chassis_energy = 0.0;
+    let mut stale_chassis_steps = 0u64;
+    let mut road_friction = sane_road_friction(scenario.road_friction(0.0));
     let mut window = [(0.0f64, 0.0f64); ENERGY_WINDOW];
     let mut worst_energy_ratio = 0.0f64;
     samples.push(Sample {
@@ -442,11 +492,18 @@ fn run_jacobi(
             break 'macro_steps;
         }
         let boundary = epas.output();
-        let (next_chassis, energy) = chassis.macro_step(
+        let step = chassis.macro_step(
             boundary.rack_velocity,
             boundary.rack_position,
             scenario.vehicle_speed(),
+            road_friction,
         );
+        // A stale step (the model failed): the EPAS holds the last force, as in real time
+        // before the staleness fault.
+        let (next_chassis, energy) = step.unwrap_or_else(|_| {
+            stale_chassis_steps += 1;
+            (chassis_out, 0.0)
+        });
         chassis_energy = energy;
 
         for j in 0..ticks_per_macro {
@@ -454,6 +511,8 @@ fn run_jacobi(
             // so that both runs sample the scenario at bit-identical instants.
             let t = (k * ticks_per_macro + j) as f64 * dt1;
             let driver = scenario.sample(t);
+            // The next boundary's road: that of its last tick, as the RT EPAS loop records it.
+            road_friction = sane_road_friction(driver.road_friction);
             let (epas_out, tie_rod_force) = epas.tick(j, &driver);
             samples.push(Sample {
                 t: t + dt1,
@@ -482,6 +541,7 @@ fn run_jacobi(
         energy_residual,
         worst_energy_ratio,
         diverged,
+        stale_chassis_steps,
     }
 }
 
@@ -655,5 +715,6 @@ fn run_mono(
         energy_residual: 0.0,
         worst_energy_ratio: 0.0,
         diverged,
+        stale_chassis_steps: 0,
     }
 }

@@ -57,6 +57,7 @@ use crate::bus::{
     BoundaryValue, Bus, BusError, ChassisStatePayload, DriverCommand, EpasStatePayload,
     PlantStatusPayload,
 };
+use crate::chassis::slot::{sane_road_friction, ChassisFactory, ChassisModel, StepFault};
 use crate::chassis::{Chassis, ChassisOutput};
 use crate::config::PlantConfig;
 use crate::cosim::{ChassisStepper, Coupling, EpasStepper, RackLoadGradient, RackLoadStandIn};
@@ -171,6 +172,10 @@ pub struct PlantSetup {
     /// A same-process consumer of the EPAS ticks (the CAN link): notified after every
     /// published tick, and the grid phase it asks for is applied by the EPAS loop.
     pub tick_sync: Option<Arc<TickSync>>,
+    /// Builds the chassis slot's model (`runtime.chassis`) in the chassis loop's set-up, before
+    /// it turns real-time; rt-core's own knows only the native chassis, the tools pass one
+    /// that imports FMUs.
+    pub chassis_factory: ChassisFactory,
 }
 
 impl PlantSetup {
@@ -185,6 +190,7 @@ impl PlantSetup {
             driver: DriverMode::Scenario,
             bus_prefix,
             tick_sync: None,
+            chassis_factory: ChassisFactory::native_only(),
         }
     }
     fn node_name(&self, role: &str) -> String {
@@ -320,6 +326,12 @@ pub struct ChassisCounters {
     pub rejoins: AtomicU64,
     /// Steps computed late, from the EPAS's boundary history, after a stall.
     pub catch_up_steps: AtomicU64,
+    /// Stale chassis steps (not published) because the model reported an error.
+    pub failed_steps: AtomicU64,
+    /// Stale chassis steps because the model returned a non-finite output.
+    pub non_finite_steps: AtomicU64,
+    /// Stale chassis steps because the model's step took longer than the chassis period.
+    pub overran_steps: AtomicU64,
 }
 
 /// A snapshot of [`ChassisCounters`].
@@ -334,6 +346,16 @@ pub struct ChassisPlantSummary {
     pub clamped: u64,
     pub rejoins: u64,
     pub catch_up_steps: u64,
+    pub failed_steps: u64,
+    pub non_finite_steps: u64,
+    pub overran_steps: u64,
+}
+
+impl ChassisPlantSummary {
+    /// Chassis steps the model in the slot did not deliver (failed, non-finite, overran).
+    pub fn stale_model_steps(&self) -> u64 {
+        self.failed_steps + self.non_finite_steps + self.overran_steps
+    }
 }
 
 impl ChassisCounters {
@@ -350,6 +372,9 @@ impl ChassisCounters {
             clamped: l(&self.clamped),
             rejoins: l(&self.rejoins),
             catch_up_steps: l(&self.catch_up_steps),
+            failed_steps: l(&self.failed_steps),
+            non_finite_steps: l(&self.non_finite_steps),
+            overran_steps: l(&self.overran_steps),
         }
     }
 }
@@ -534,6 +559,11 @@ fn epas_tick_fn(
             rack_velocity: payload.rack_velocity,
             vehicle_speed: payload.vehicle_speed,
             rack_position: payload.rack_position,
+            // The road at t = 0, as offline (a bus driver's arrives with its first command).
+            road_friction: match driver_mode {
+                DriverMode::Scenario => sane_road_friction(scenario.road_friction(0.0)),
+                DriverMode::Bus => 1.0,
+            },
         },
     );
     payload.copy_boundaries_from(&boundaries);
@@ -600,6 +630,9 @@ fn epas_tick_fn(
                 if cmd.speed_override_valid != 0 && cmd.vehicle_speed_override.is_finite() {
                     bus_driver.vehicle_speed =
                         clamp_range(cmd.vehicle_speed_override, 0.0, limits::SPEED, &mut f);
+                }
+                if cmd.road_friction_valid != 0 {
+                    bus_driver.road_friction = sane_road_friction(cmd.road_friction);
                 }
                 rx_time = cmd.rx_time_ns;
             }
@@ -698,6 +731,9 @@ fn epas_tick_fn(
                         rack_velocity: clamp_sym(o.rack_velocity, limits::RACK_VELOCITY, &mut f),
                         vehicle_speed: boundary_speed,
                         rack_position: boundary_x,
+                        // The friction of the tick that ends at the boundary: the chassis step
+                        // from it runs on that road (offline: the scenario at the same instant).
+                        road_friction: sane_road_friction(driver.road_friction),
                     },
                 );
             }
@@ -853,11 +889,24 @@ pub fn align_to_epas(setup: &PlantSetup, timeout: Duration) -> Result<ChassisSta
 }
 
 /// Spawns the chassis loop on the grid given by `start` (`spec` is usually
-/// `config.runtime.chassis_loop_spec()`; its start fields are overwritten).
+/// `config.runtime.chassis_loop_spec()`; its start fields are overwritten). The slot's model
+/// comes from `setup.chassis_factory`, built in the loop's set-up.
 pub fn spawn_chassis(
+    setup: &PlantSetup,
+    spec: LoopSpec,
+    start: ChassisStart,
+) -> std::io::Result<(LoopHandle, StatsReceiver, Arc<ChassisCounters>)> {
+    spawn_chassis_with(setup, spec, start, None)
+}
+
+/// [`spawn_chassis`] with the slot's model already built (`None`: built in the set-up):
+/// [`run_plant`] builds it before the EPAS grid is fixed, so that a slow model load (an FMU
+/// with an interpreter inside) cannot make the chassis start late.
+pub fn spawn_chassis_with(
     setup: &PlantSetup,
     mut spec: LoopSpec,
     start: ChassisStart,
+    model: Option<Box<dyn ChassisModel>>,
 ) -> std::io::Result<(LoopHandle, StatsReceiver, Arc<ChassisCounters>)> {
     spec.start_at_ns = Some(start.start_ns);
     spec.first_step = start.first_step;
@@ -867,7 +916,7 @@ pub fn spawn_chassis(
         .store(start.first_step, Ordering::Relaxed);
     let c = counters.clone();
     let setup = setup.clone();
-    let (h, rx) = spawn_loop(spec, move |_rt| chassis_tick_fn(setup, c, start))?;
+    let (h, rx) = spawn_loop(spec, move |_rt| chassis_tick_fn(setup, c, start, model))?;
     Ok((h, rx, counters))
 }
 
@@ -878,15 +927,23 @@ fn chassis_tick_fn(
     setup: PlantSetup,
     c: Arc<ChassisCounters>,
     start: ChassisStart,
-) -> Result<impl FnMut(&Tick) -> Control, BusError> {
-    let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis"))?;
-    let mut state_w = bus.writer::<ChassisStatePayload>()?;
-    let epas_r = bus.reader::<EpasStatePayload>()?;
-    let status_r = bus.reader::<PlantStatusPayload>()?;
+    model: Option<Box<dyn ChassisModel>>,
+) -> Result<impl FnMut(&Tick) -> Control, String> {
+    let bus_err = |e: BusError| e.to_string();
+    let bus =
+        Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis")).map_err(bus_err)?;
+    let mut state_w = bus.writer::<ChassisStatePayload>().map_err(bus_err)?;
+    let epas_r = bus.reader::<EpasStatePayload>().map_err(bus_err)?;
+    let status_r = bus.reader::<PlantStatusPayload>().map_err(bus_err)?;
     let rt = &setup.config.runtime;
     let n = rt.chassis_ratio().max(1);
     let (dt1_ns, dt2_ns) = (rt.period_ns(), rt.chassis_period_ns());
-    let mut stepper = ChassisStepper::new(&setup.config, setup.coupling, setup.dt2());
+    // The slot's model (an FMU is unpacked, loaded and initialised here, before real time).
+    let model = match model {
+        Some(m) => m,
+        None => setup.chassis_factory.build(&setup.config)?,
+    };
+    let mut stepper = ChassisStepper::with_model(model, setup.coupling, setup.dt2());
     // The EPAS grid this loop runs on, and a new one seen advancing (an EPAS restarted).
     let mut grid = start.start_ns - start.first_step * dt2_ns;
     let mut new_grid: Option<(u64, u64)> = None; // (grid start, status seq)
@@ -910,7 +967,8 @@ fn chassis_tick_fn(
                     let join = ChassisStart::join_grid(g, dt2_ns, CHASSIS_REJOIN_MARGIN);
                     grid = g;
                     new_grid = None;
-                    stepper.restart_from_rest();
+                    // A model that cannot restart fails its steps from now on (counted).
+                    let _ = stepper.restart_from_rest();
                     last_published = ChassisStatePayload::default();
                     jc = join.first_step;
                     computed = 0;
@@ -963,14 +1021,29 @@ fn chassis_tick_fn(
                     _ => break,
                 }
             };
-            let (out, energy) = stepper.macro_step(
+            let step = stepper.macro_step(
                 input.rack_velocity,
                 input.rack_position,
                 input.vehicle_speed,
+                input.road_friction,
             );
             jc += 1;
             computed += 1;
             done += 1;
+            let (out, energy) = match step {
+                Ok(s) if s.0.tie_rod_force.is_finite() && s.1.is_finite() => s,
+                // A stale chassis step: nothing is published for it, the EPAS's staleness
+                // handling (held force, then the stand-in) takes over.
+                fault => {
+                    let counter = match fault {
+                        Err(StepFault::Failed) => &c.failed_steps,
+                        Err(StepFault::Overran) => &c.overran_steps,
+                        _ => &c.non_finite_steps,
+                    };
+                    counter.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+            };
             let mut f = false;
             let mut p = chassis_payload(jc, &out, energy, &mut f);
             p.vehicle_speed = input.vehicle_speed;
@@ -1142,6 +1215,11 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
     if opts.role.has_epas() {
         ensure_no_live_plant(&setup.bus_prefix)?;
     }
+    // The chassis slot's model, before anything starts: a refused FMU is an error at once.
+    let mut model = match opts.role.has_chassis() {
+        true => Some(setup.chassis_factory.build(&setup.config)?),
+        false => None,
+    };
     let alloc_before = alloc::rt_allocations();
     let mut stop_flags = Vec::new();
     let mut loops: Vec<(String, StatsReceiver)> = Vec::new();
@@ -1171,7 +1249,17 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
     if opts.role.has_chassis() {
         let spec = rt.chassis_loop_spec();
         stop_flags.push(spec.stop.clone());
-        let (h, rx, c) = spawn_chassis(&setup, spec, start).map_err(io)?;
+        let (h, rx, c) = spawn_chassis_with(&setup, spec, start, model.take()).map_err(io)?;
+        if h.status().problems.iter().any(|p| p == SETUP_FAILED) {
+            // E.g. an FMU refused at load: say why, after stopping the EPAS started above.
+            for f in &stop_flags {
+                f.store(true, Ordering::Release);
+            }
+            if let Some((e, _)) = epas {
+                let _ = e.join();
+            }
+            return Err(h.join().err().unwrap_or_else(|| SETUP_FAILED.into()));
+        }
         loops.push(("chassis".into(), rx));
         chassis = Some((h, c));
     }

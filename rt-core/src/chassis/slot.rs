@@ -1,0 +1,210 @@
+//! The chassis slot: what fills the 100 Hz chassis step, seen through one trait so that the
+//! offline Jacobi run, the real-time chassis loop and the exported chassis FMU step the same
+//! way whichever model is plugged in (`runtime.chassis`): the built-in [`NativeChassis`] or an
+//! imported chassis FMU (io-fmi's importer implements [`ChassisModel`]; rt-core knows no FMI).
+//!
+//! A model is built before its loop goes real-time (a `Box` is fine then); a step must not
+//! allocate in rt-core's own models (an imported model's allocations are its own).
+
+use super::{Chassis, ChassisInput, ChassisOutput};
+
+/// What a chassis model takes at a macro-step boundary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotInput {
+    /// Rack velocity held over the step, m/s (the coupling predictor's value).
+    pub rack_velocity: f64,
+    /// EPAS rack position at the step's start, m (anchors the chassis' own rack position).
+    pub rack_position: f64,
+    /// Longitudinal vehicle speed, m/s.
+    pub vehicle_speed: f64,
+    /// Scale on every tyre's friction coefficient (1.0 = the configured road).
+    pub road_friction: f64,
+}
+
+/// One completed step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotStep {
+    /// The output at the step's end.
+    pub output: ChassisOutput,
+    /// The tie-rod force at the step's start, N, for the power-bond energy: the native model
+    /// evaluates it after anchoring its rack position; a model that cannot (an FMU) gives the
+    /// force of its previous step.
+    pub tie_rod_force_at_start: f64,
+}
+
+/// Why a step produced nothing to publish: a stale chassis step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepFault {
+    /// The model reported an error (an FMU's doStep status), or failed before.
+    Failed,
+    /// The model returned a non-finite tie-rod force (or another non-finite output).
+    NonFinite,
+    /// The step took longer than the chassis period.
+    Overran,
+}
+
+/// A model in the chassis slot.
+pub trait ChassisModel: Send {
+    /// Advances one macro step of `dt` s from `input`.
+    fn step(&mut self, input: &SlotInput, dt: f64) -> Result<SlotStep, StepFault>;
+    /// The current output (at rest before the first step).
+    fn output(&self) -> ChassisOutput;
+    /// Back to rest, as built (a chassis restarting inside a running loop). The native model
+    /// does not allocate; an FMU's reset is its own business.
+    fn restart_from_rest(&mut self) -> Result<(), StepFault>;
+    /// The provider as reports name it: `native`, `fmu`.
+    fn provider(&self) -> &'static str;
+}
+
+impl<M: ChassisModel + ?Sized> ChassisModel for Box<M> {
+    fn step(&mut self, input: &SlotInput, dt: f64) -> Result<SlotStep, StepFault> {
+        (**self).step(input, dt)
+    }
+    fn output(&self) -> ChassisOutput {
+        (**self).output()
+    }
+    fn restart_from_rest(&mut self) -> Result<(), StepFault> {
+        (**self).restart_from_rest()
+    }
+    fn provider(&self) -> &'static str {
+        (**self).provider()
+    }
+}
+
+/// The built-in reduced chassis ([`Chassis`]) in the slot.
+#[derive(Clone, Debug)]
+pub struct NativeChassis {
+    pub chassis: Chassis,
+    /// `runtime.anchor_chassis_rack_position`.
+    pub anchor: bool,
+}
+
+impl NativeChassis {
+    pub fn new(chassis: Chassis, anchor: bool) -> Self {
+        Self { chassis, anchor }
+    }
+}
+
+impl ChassisModel for NativeChassis {
+    /// With `anchor` the step starts from the EPAS's rack position: integrated alone over many
+    /// steps, the chassis' position drifts from the EPAS's by the accumulated hold error of
+    /// every transient (0.1 to 0.6 mm after a start or a rejoin, measured), a tie-rod force
+    /// bias that never decays.
+    fn step(&mut self, input: &SlotInput, dt: f64) -> Result<SlotStep, StepFault> {
+        self.chassis
+            .set_road_friction(sane_road_friction(input.road_friction));
+        if self.anchor && input.rack_position.is_finite() {
+            let mut state = self.chassis.state();
+            state[super::idx::RACK_POSITION] = input.rack_position;
+            self.chassis.set_state(&state);
+        }
+        let tie_rod_force_at_start = self.chassis.output().tie_rod_force;
+        let output = self.chassis.step(
+            &ChassisInput {
+                rack_velocity: input.rack_velocity,
+                vehicle_speed: input.vehicle_speed,
+            },
+            dt,
+        );
+        Ok(SlotStep {
+            output,
+            tie_rod_force_at_start,
+        })
+    }
+    fn output(&self) -> ChassisOutput {
+        self.chassis.output()
+    }
+    fn restart_from_rest(&mut self) -> Result<(), StepFault> {
+        self.chassis.reset_to_rest();
+        Ok(())
+    }
+    fn provider(&self) -> &'static str {
+        "native"
+    }
+}
+
+/// The range the road friction scale is clamped to: from packed snow on ice (0.05, about the
+/// lowest friction coefficient tyre data report relative to a dry road's ~1.0) to a racing
+/// surface (1.5); a value outside it is a bad input, not a road.
+pub const ROAD_FRICTION_RANGE: (f64, f64) = (0.05, 1.5);
+
+/// A road friction scale made safe for the tyres: clamped to [`ROAD_FRICTION_RANGE`]; a
+/// non-finite value is the configured road (1.0).
+#[inline]
+pub fn sane_road_friction(mu: f64) -> f64 {
+    if mu.is_finite() {
+        mu.clamp(ROAD_FRICTION_RANGE.0, ROAD_FRICTION_RANGE.1)
+    } else {
+        1.0
+    }
+}
+
+/// Builds the model for the chassis slot from the plant configuration (`runtime.chassis`):
+/// called once, at normal priority, before the chassis loop (or an offline run) starts. The
+/// tools pass one that knows FMUs (io-fmi's importer); [`ChassisFactory::native_only`] is
+/// rt-core's own.
+#[derive(Clone)]
+pub struct ChassisFactory(
+    std::sync::Arc<
+        dyn Fn(&crate::config::PlantConfig) -> Result<Box<dyn ChassisModel>, String> + Send + Sync,
+    >,
+);
+
+impl ChassisFactory {
+    pub fn new(
+        f: impl Fn(&crate::config::PlantConfig) -> Result<Box<dyn ChassisModel>, String>
+            + Send
+            + Sync
+            + 'static,
+    ) -> Self {
+        Self(std::sync::Arc::new(f))
+    }
+
+    /// The native chassis for `native`; other providers are refused with what they need.
+    pub fn native_only() -> Self {
+        Self::new(|config| {
+            use crate::runtime::ChassisProvider;
+            match config.runtime.chassis_provider() {
+                ChassisProvider::Native => Ok(Box::new(native_model(config))),
+                ChassisProvider::Fmu(path) => Err(format!(
+                    "runtime.chassis = `fmu:{}` needs the FMU importer (io-fmi), which this \
+                     program does not link: run it through `steerplant`",
+                    path.display()
+                )),
+                ChassisProvider::Can => Err(
+                    "runtime.chassis = `can`: the chassis state comes over CAN from the \
+                     simulator, no chassis model runs in this process"
+                        .into(),
+                ),
+            }
+        })
+    }
+
+    /// The model `config` asks for.
+    pub fn build(
+        &self,
+        config: &crate::config::PlantConfig,
+    ) -> Result<Box<dyn ChassisModel>, String> {
+        (self.0)(config)
+    }
+}
+
+impl Default for ChassisFactory {
+    fn default() -> Self {
+        Self::native_only()
+    }
+}
+
+impl std::fmt::Debug for ChassisFactory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ChassisFactory")
+    }
+}
+
+/// The native chassis of `config` (anchored per `runtime.anchor_chassis_rack_position`).
+pub fn native_model(config: &crate::config::PlantConfig) -> NativeChassis {
+    NativeChassis::new(
+        Chassis::new(&config.chassis),
+        config.runtime.anchor_chassis_rack_position,
+    )
+}
