@@ -16,6 +16,7 @@ mod docs;
 mod ffi;
 pub mod fmi2;
 pub mod fmi3;
+pub mod import;
 pub mod instance;
 pub mod layout;
 pub mod model;

@@ -2,5 +2,6 @@
 //! process use (the CAN link to the plant bus and the simulator emulator).
 
 pub mod can_link;
+pub mod chassis_slot;
 pub mod duration;
 pub mod error_text;

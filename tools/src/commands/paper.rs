@@ -10,11 +10,13 @@ use rt_core::config::PlantConfig;
 use rt_core::cosim::{
     self, metrics::nrmse, Case, Coupling, SignalPick, Trace, STUDY_SIGNALS, TABLE2, TRUTH,
 };
+use rt_core::runtime::ChassisProvider;
 use rt_core::scenario::Scenario;
 use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use steerplant::chassis_slot;
 
 #[derive(clap::Args)]
 pub struct PaperArgs {
@@ -29,6 +31,24 @@ pub struct PaperArgs {
     /// Coupling option for the co-simulation cases, or `all` for every option.
     #[arg(long, default_value = "zoh")]
     pub coupling: String,
+    /// Chassis slot provider of the co-simulation cases (the monolithic references always
+    /// integrate the native chassis): native or fmu:PATH (can is refused: no CAN offline).
+    #[arg(long)]
+    pub chassis: Option<String>,
+}
+
+/// One run of a case: a Jacobi case with the configured chassis slot (a fresh model each
+/// run), a monolithic one with the native chassis it integrates.
+fn run_case(config: &PlantConfig, scenario: &Scenario, case: &Case) -> Trace {
+    if case.dt2_ms().is_none() || config.runtime.chassis_provider() == ChassisProvider::Native {
+        return cosim::run(config, scenario, case);
+    }
+    // The provider was loaded once at the start (run): a failure now is the FMU's own.
+    let model = io_fmi::import::chassis_factory()
+        .build(config)
+        .unwrap_or_else(|e| panic!("chassis slot: {e}"));
+    cosim::run_with_chassis(config, scenario, case, model)
+        .unwrap_or_else(|e| panic!("chassis slot: {e}"))
 }
 
 /// The transfer functions of the paper's Fig. 11: (name, input, output).
@@ -80,12 +100,12 @@ struct CaseResult {
 /// shared; the minimum is the least disturbed figure), a single run for slow ones.
 fn timed_run(config: &PlantConfig, scenario: &Scenario, case: &Case) -> (Trace, f64) {
     let started = Instant::now();
-    let trace = cosim::run(config, scenario, case);
+    let trace = run_case(config, scenario, case);
     let mut best = started.elapsed().as_secs_f64();
     let mut total = best;
     while total < 0.5 {
         let started = Instant::now();
-        std::hint::black_box(cosim::run(config, scenario, case));
+        std::hint::black_box(run_case(config, scenario, case));
         let t = started.elapsed().as_secs_f64();
         best = best.min(t);
         total += t;
@@ -112,6 +132,20 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
     anchored.runtime.anchor_chassis_rack_position = true;
     let mut paper_config = config.clone();
     paper_config.runtime.anchor_chassis_rack_position = false;
+    chassis_slot::apply(&mut anchored, args.chassis.as_deref())?;
+    chassis_slot::apply(&mut paper_config, args.chassis.as_deref())?;
+    chassis_slot::refuse_can_offline(&paper_config, "paper")?;
+    if paper_config.runtime.chassis_provider() != ChassisProvider::Native {
+        // Refused FMUs are refused here, before hours of study.
+        io_fmi::import::chassis_factory()
+            .build(&paper_config)
+            .map_err(|e| anyhow!(e))?;
+        eprintln!(
+            "paper: co-simulation cases with chassis {} (an FMU anchors its rack position per \
+             its own parameters; the references integrate the native chassis)",
+            chassis_slot::provider_words(&paper_config)
+        );
+    }
     let config = &paper_config;
     let couplings = couplings(&args.coupling)?;
     csv::ensure_dir(&args.out)?;
@@ -121,7 +155,7 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
     let sample_rate = 1.0 / cosim::RECORD_DT;
 
     eprintln!("paper: truth reference on `{}` ...", sine.name);
-    let truth = cosim::run(config, &sine, &TRUTH);
+    let truth = run_case(config, &sine, &TRUTH);
     write_trace(&args.out.join("sine-truth.csv"), &truth)?;
 
     let mut results: Vec<CaseResult> = Vec::new();
@@ -138,7 +172,7 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
                 .iter()
                 .map(|(name, pick)| (*name, nrmse(&trace.signal(pick), &truth.signal(pick))))
                 .collect();
-            let chirp_trace = cosim::run(config, &chirp, &case);
+            let chirp_trace = run_case(config, &chirp, &case);
             let responses = TRANSFER_FUNCTIONS
                 .iter()
                 .map(|(_, _, input, output)| {
@@ -157,7 +191,7 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
             if chirp_trace.diverged {
                 unstable_on.push("chirp");
             }
-            if cosim::run(config, &step, &case).diverged {
+            if run_case(config, &step, &case).diverged {
                 unstable_on.push("step");
             }
             let suffix = if is_mono {
@@ -192,6 +226,7 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
     write_plots(&args.out, &truth, &results, &couplings)?;
     let mut json = summary_json(&results, yaw_hz);
     json["rack_coupling"] = json!(crate::commands::sim::rack_coupling_variant(config));
+    json["chassis"] = json!({"provider": chassis_slot::provider_json(config)});
     json["yaw_eigenfrequency_single_track_hz"] = json!(single_track_hz);
     let json_text = serde_json::to_string_pretty(&json)?;
     std::fs::write(args.out.join("paper.json"), &json_text).context("writing paper.json")?;
@@ -205,6 +240,11 @@ pub fn run(config: &PlantConfig, args: &PaperArgs) -> Result<()> {
          included), {single_track_hz:.2} Hz for the linear single-track formula ([Pacejka2012] ch. 1, see \
          docs/references.md); the paper [Chen2019] reports about 1.1 Hz.",
         sine.vehicle_speed_kmh
+    );
+    let _ = writeln!(
+        md,
+        "\nChassis slot of the co-simulation cases: {} (references: the native chassis).",
+        chassis_slot::provider_words(config)
     );
     md.push_str(&anchored_comparison(&anchored, &sine, &truth, &results));
     md.push_str(&low_speed_ref2(config, &sine));
@@ -411,7 +451,7 @@ fn anchored_comparison(
             "| {} | {:.3} % | {:.3} % |",
             r.case.name,
             mean(&r.sine) * 100.0,
-            mean(&cosim::run(anchored, sine, &r.case)) * 100.0
+            mean(&run_case(anchored, sine, &r.case)) * 100.0
         );
     }
     md
@@ -435,7 +475,7 @@ fn low_speed_ref2(config: &PlantConfig, sine: &Scenario) -> String {
         if let rt_core::scenario::Profile::Sine { amplitude: a, .. } = &mut s.steering_torque {
             *a = amplitude;
         }
-        let truth = cosim::run(config, &s, &TRUTH);
+        let truth = run_case(config, &s, &TRUTH);
         let peak_tb = truth
             .samples
             .iter()
@@ -451,7 +491,7 @@ fn low_speed_ref2(config: &PlantConfig, sine: &Scenario) -> String {
                 &truth.signal(STUDY_SIGNALS[0].1),
             )
         };
-        let ref2 = cosim::run(config, &s, &TABLE2[1]);
+        let ref2 = run_case(config, &s, &TABLE2[1]);
         let rack = nrmse(
             &ref2.signal(STUDY_SIGNALS[1].1),
             &truth.signal(STUDY_SIGNALS[1].1),
@@ -462,8 +502,8 @@ fn low_speed_ref2(config: &PlantConfig, sine: &Scenario) -> String {
             "| {kmh:.0} | {amplitude:.1} | {peak_tb:.2} | {gradient:.1} | {:.3} % | {:.3} % | {:.3} % | {:.3} % | {peak_motor:.2} | {hz:.0} |",
             swa(&ref2) * 100.0,
             rack * 100.0,
-            swa(&cosim::run(config, &s, &TABLE2[2])) * 100.0,
-            swa(&cosim::run(config, &s, &TABLE2[4])) * 100.0,
+            swa(&run_case(config, &s, &TABLE2[2])) * 100.0,
+            swa(&run_case(config, &s, &TABLE2[4])) * 100.0,
         );
     }
     md.push_str(
@@ -487,8 +527,8 @@ fn low_speed_ref2(config: &PlantConfig, sine: &Scenario) -> String {
     for (name, vary) in variants {
         let mut c = config.clone();
         vary(&mut c);
-        let truth = cosim::run(&c, &slow, &TRUTH);
-        let ref2 = cosim::run(&c, &slow, &TABLE2[1]);
+        let truth = run_case(&c, &slow, &TRUTH);
+        let ref2 = run_case(&c, &slow, &TABLE2[1]);
         let e = |k: usize| {
             nrmse(
                 &ref2.signal(STUDY_SIGNALS[k].1),

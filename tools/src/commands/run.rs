@@ -25,6 +25,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
+use steerplant::chassis_slot;
 
 /// Exit status of a run that ended but did not hold its budget (2 is an error: it did not run).
 pub const EXIT_BUDGET_NOT_HELD: i32 = 1;
@@ -38,6 +39,8 @@ pub struct RunArgs {
     /// Write the machine-readable summary here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    #[arg(long, help = steerplant::chassis_slot::HELP)]
+    pub chassis: Option<String>,
     /// Directory of the .hlog interval logs and percentile tables.
     /// A relative path, the default too, is taken from the current directory, not the
     /// repository's: `out/run` means ./out/run of wherever steerplant runs.
@@ -362,6 +365,14 @@ fn print_summary(
             c.lost_steps,
             c.rejoins
         );
+        println!(
+            "chassis slot: {}; stale model steps {} (failed {}, non-finite {}, over the period {})",
+            chassis_slot::provider_words(&setup.config),
+            c.stale_model_steps(),
+            c.failed_steps,
+            c.non_finite_steps,
+            c.overran_steps
+        );
     }
     println!(
         "allocations in RT threads after warm-up: {}{}",
@@ -415,7 +426,11 @@ fn driver_words(d: DriverMode) -> &'static str {
 /// Resolves the run's setup from the config and the flags.
 pub fn setup_from_args(config: &PlantConfig, args: &RunArgs, can: bool) -> Result<PlantSetup> {
     let scenario = Scenario::resolve(&args.scenario)?;
-    let mut setup = PlantSetup::new(config.clone(), scenario);
+    let mut config = config.clone();
+    chassis_slot::apply(&mut config, args.chassis.as_deref())?;
+    chassis_slot::check(&config)?;
+    let mut setup = PlantSetup::new(config, scenario);
+    setup.chassis_factory = io_fmi::import::chassis_factory();
     if let Some(c) = &args.coupling {
         setup.coupling = Coupling::from_name(c).ok_or_else(|| {
             anyhow!(
@@ -448,6 +463,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
     };
     let want_can = args.can.is_some() || args.record.is_some() || args.replay.is_some();
     let mut setup = setup_from_args(config, args, want_can)?;
+    let config = &setup.config.clone();
     signal::install_stop_handler().context("installing the SIGINT/SIGTERM handler")?;
     // Before the CAN link and its threads start: they inherit main's CPU mask, and a second
     // plant on a prefix in use is refused before anything real-time runs.
@@ -596,6 +612,8 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
             "baseline_chassis": chassis_base,
             "can": can_json,
         });
+        let mut j = j;
+        j["chassis"]["provider"] = chassis_slot::provider_json(&setup.config);
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
         }

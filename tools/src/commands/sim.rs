@@ -4,9 +4,11 @@ use crate::csv;
 use anyhow::{anyhow, Result};
 use rt_core::config::PlantConfig;
 use rt_core::cosim::{self, Coupling, Sample, Trace};
+use rt_core::runtime::ChassisProvider;
 use rt_core::scenario::Scenario;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use steerplant::chassis_slot;
 
 #[derive(clap::Args)]
 pub struct SimArgs {
@@ -28,6 +30,8 @@ pub struct SimArgs {
     /// repository's: `out/sim` means ./out/sim of wherever steerplant runs.
     #[arg(long, default_value = "out/sim")]
     pub out: PathBuf,
+    #[arg(long, help = steerplant::chassis_slot::HELP)]
+    pub chassis: Option<String>,
 }
 
 /// The columns of a run's CSV: every coupling and chassis state.
@@ -114,12 +118,27 @@ pub fn run(config: &PlantConfig, args: &SimArgs) -> Result<()> {
     if args.paper_coupling {
         config.runtime.anchor_chassis_rack_position = false;
     }
+    chassis_slot::apply(&mut config, args.chassis.as_deref())?;
+    chassis_slot::refuse_can_offline(&config, "sim")?;
     let config = &config;
     let scenario = Scenario::resolve(&args.scenario)?;
     let case = resolve_case(&args.case, &args.coupling)?;
     csv::ensure_dir(&args.out)?;
+    let native = config.runtime.chassis_provider() == ChassisProvider::Native;
+    // An FMU is loaded before the clock starts (its load is not the run's CPU time).
+    let model = match native {
+        true => None,
+        false => Some(
+            io_fmi::import::chassis_factory()
+                .build(config)
+                .map_err(|e| anyhow!(e))?,
+        ),
+    };
     let started = Instant::now();
-    let trace = cosim::run(config, &scenario, &case);
+    let trace = match model {
+        None => cosim::run(config, &scenario, &case),
+        Some(m) => cosim::run_with_chassis(config, &scenario, &case, m).map_err(|e| anyhow!(e))?,
+    };
     let cpu = started.elapsed().as_secs_f64();
     let path = args
         .out
@@ -133,12 +152,17 @@ pub fn run(config: &PlantConfig, args: &SimArgs) -> Result<()> {
             .fold(0.0f64, |a, v| a.max(v.abs()))
     };
     println!(
-        "sim {} [rack coupling: {}] on `{}` ({} s at {} km/h): {:.1} ms CPU, real-time factor {:.0}x{}; peak |SWA| {:.1} deg, |ay| {:.2} m/s^2, |yaw rate| {:.1} deg/s, |F_rod| {:.0} N; energy residual {:.3} J -> {}",
+        "sim {} [rack coupling: {}] [chassis: {}{}] on `{}` ({} s at {} km/h): {:.1} ms CPU, real-time factor {:.0}x{}; peak |SWA| {:.1} deg, |ay| {:.2} m/s^2, |yaw rate| {:.1} deg/s, |F_rod| {:.0} N; energy residual {:.3} J -> {}",
         case.name,
         if case.dt2_ms().is_some() {
             rack_coupling_variant(config)
         } else {
             "none (one solver for both models)"
+        },
+        chassis_slot::provider_words(config),
+        match trace.stale_chassis_steps {
+            0 => String::new(),
+            n => format!(", {n} stale steps"),
         },
         scenario.name,
         scenario.duration_s,

@@ -35,6 +35,8 @@ pub struct SoakArgs {
     /// `loopback` (in-memory link, the default) or a SocketCAN interface (vcan0, can0).
     #[arg(long, default_value = "loopback")]
     pub can: String,
+    #[arg(long, help = steerplant::chassis_slot::HELP)]
+    pub chassis: Option<String>,
     /// Status line period.
     #[arg(long, default_value = "10s", value_parser = duration::positive, allow_hyphen_values = true)]
     pub status_every: Duration,
@@ -140,6 +142,10 @@ pub fn options(args: &SoakArgs) -> Result<SoakOptions> {
 }
 
 pub fn run(config: &PlantConfig, args: &SoakArgs) -> Result<()> {
+    let mut config = config.clone();
+    steerplant::chassis_slot::apply(&mut config, args.chassis.as_deref())?;
+    steerplant::chassis_slot::check(&config)?;
+    let config = &config;
     super::check_cores(config, true, true)?;
     let opts = options(args)?;
     let outcome = run::run(config, &opts)?;

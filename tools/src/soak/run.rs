@@ -415,6 +415,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     );
     setup.driver = DriverMode::Bus;
     setup.bus_prefix = format!("{}/soak{}", rt.bus_prefix, std::process::id());
+    setup.chassis_factory = io_fmi::import::chassis_factory();
 
     // The monitor's history covers the longest reference-to-check span, with margin.
     let span = opts
@@ -948,6 +949,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                        "speed_kmh": opts.speed_kmh},
             "bus_prefix": setup.bus_prefix,
             "chassis_incarnations": chassis_n,
+            "chassis_provider": steerplant::chassis_slot::provider_json(&setup.config),
             "load_ms": load_ms,
         },
         "platform": {

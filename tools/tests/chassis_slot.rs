@@ -1,0 +1,474 @@
+//! The chassis slot with an imported FMU (`runtime.chassis = "fmu:PATH"`).
+//!
+//! - The exported steerplant_chassis.fmu (FMI 2.0 and 3.0) in the slot reproduces the native
+//!   chassis bit for bit: offline `cosim::run` CS-3 on the sine (every EPAS and chassis value
+//!   of every 1 ms sample), and the RT plant (SWA and rack velocity of every EPAS step of a
+//!   2 s run without stale steps, retried at most 3 times on a noisy VM). Also printed: the FMU
+//!   step time against the native step, and allocations across the FMU calls.
+//! - A chassis FMU nobody here wrote: PythonFMU (PyPI) builds an FMI 2.0 rack spring/damper
+//!   (`tie_rod_force = K x + C v`) from tests/rack_spring.py; in the slot its output is the
+//!   formula; its NaN output and its failed doStep are stale steps (NonFinite, then Failed
+//!   and no further calls).
+//! - Refusals name what is wrong: missing variable, Model Exchange only, no x86-64 Linux
+//!   binary, wrong causality, unreadable archive.
+
+use io_fmi::import::{unzip, FmuChassis};
+use io_fmi::package::ZipWriter;
+use rt_core::chassis::slot::{ChassisModel, SlotInput, StepFault};
+use rt_core::config::PlantConfig;
+use rt_core::cosim::{self, Coupling};
+use rt_core::epas::EpasOutput;
+use rt_core::runtime::alloc::{self, CountingAllocator};
+use rt_core::runtime::plant::{run_plant, EpasObserver, PlantRunOptions, PlantSetup};
+use rt_core::scenario::Scenario;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::mpsc::channel;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use test_support::ScratchDir;
+
+#[global_allocator]
+static ALLOC: CountingAllocator = CountingAllocator;
+
+/// RT runs share two cores: one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const DT2: f64 = 10_000_f64 * 1e-6;
+
+fn export(dir: &Path, fmi: &str) -> PathBuf {
+    let out = dir.join(format!("fmi{fmi}"));
+    let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .args(["fmu", "export", "--fmi", fmi, "--out"])
+        .arg(&out)
+        .output()
+        .expect("running steerplant fmu export");
+    assert!(
+        o.status.success(),
+        "fmu export failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out.join("steerplant_chassis.fmu")
+}
+
+fn fmu_config(path: &Path) -> PlantConfig {
+    let mut config = PlantConfig::embedded_default();
+    config.runtime.chassis = format!("fmu:{}", path.display());
+    config
+}
+
+#[test]
+fn exported_chassis_fmu_in_the_slot_is_bit_exact_offline() {
+    let dir = ScratchDir::new("slot-offline");
+    let config = PlantConfig::embedded_default();
+    let sine = Scenario::resolve("sine").unwrap();
+    let case = cosim::case_by_name("CS-3").unwrap();
+    let native = cosim::run(&config, &sine, &case);
+    assert!(!native.diverged);
+    for fmi in ["2", "3"] {
+        let path = export(dir.path(), fmi);
+        let model = FmuChassis::load(&path, DT2).unwrap();
+        assert_eq!(
+            model.info().fmi_version,
+            if fmi == "2" { "2.0" } else { "3.0" }
+        );
+        let fmu = cosim::run_with_chassis(&config, &sine, &case, model).unwrap();
+        assert_eq!(fmu.stale_chassis_steps, 0);
+        assert_eq!(fmu.samples.len(), native.samples.len());
+        for (k, (a, b)) in native.samples.iter().zip(&fmu.samples).enumerate() {
+            let pairs = [
+                ("swa", a.epas.swa, b.epas.swa),
+                ("rack velocity", a.epas.rack_velocity, b.epas.rack_velocity),
+                ("rack position", a.epas.rack_position, b.epas.rack_position),
+                ("F_rod seen", a.tie_rod_force_seen, b.tie_rod_force_seen),
+                ("F_rod", a.chassis.tie_rod_force, b.chassis.tie_rod_force),
+                ("yaw rate", a.chassis.yaw_rate, b.chassis.yaw_rate),
+                ("vy", a.chassis.lateral_velocity, b.chassis.lateral_velocity),
+                (
+                    "ay",
+                    a.chassis.lateral_acceleration,
+                    b.chassis.lateral_acceleration,
+                ),
+            ];
+            for (name, x, y) in pairs {
+                assert_eq!(
+                    x.to_bits(),
+                    y.to_bits(),
+                    "FMI {fmi}: {name} differs at sample {k}: native {x} FMU {y}"
+                );
+            }
+        }
+        // The power-bond energy differs: the native chassis evaluates the force at the step's
+        // start after anchoring, an FMU gives its previous output (bounded, not equal).
+        eprintln!(
+            "FMI {fmi}: bit-exact over {} samples; energy residual native {:.6e} J, FMU {:.6e} J",
+            native.samples.len(),
+            native.energy_residual,
+            fmu.energy_residual
+        );
+        step_cost_and_allocations(&config, &path, fmi);
+    }
+}
+
+/// Prints the FMU's step time against the native chassis' (no assert: a shared VM) and
+/// checks that the importer's side of the FMU calls allocates nothing on the calling thread.
+fn step_cost_and_allocations(config: &PlantConfig, path: &Path, fmi: &str) {
+    const N: u32 = 2000;
+    let input = |k: u32| SlotInput {
+        rack_velocity: 0.01 * (k as f64 * 0.01).sin(),
+        rack_position: 0.002 * (k as f64 * 0.01).cos(),
+        vehicle_speed: 22.0,
+        road_friction: 1.0,
+    };
+    let mut native = rt_core::chassis::slot::native_model(config);
+    let mut fmu = FmuChassis::load(path, DT2).unwrap();
+    let t = Instant::now();
+    for k in 0..N {
+        native.step(&input(k), DT2).unwrap();
+    }
+    let native_us = t.elapsed().as_secs_f64() * 1e6 / N as f64;
+    // SAFETY: mallinfo2 only reads the allocator's statistics.
+    let heap_before = unsafe { libc::mallinfo2() };
+    let allocs_before = alloc::thread_allocations();
+    let t = Instant::now();
+    for k in 0..N {
+        fmu.step(&input(k), DT2).unwrap();
+    }
+    let fmu_us = t.elapsed().as_secs_f64() * 1e6 / N as f64;
+    let allocs = alloc::thread_allocations() - allocs_before;
+    let heap_after = unsafe { libc::mallinfo2() };
+    eprintln!(
+        "FMI {fmi}: step {fmu_us:.2} us (FMU) vs {native_us:.2} us (native), mean of {N}; longest \
+         FMU doStep {:.1} us; allocations through this process's allocator across {N} FMU steps: \
+         {allocs}; malloc heap in use {} -> {} bytes (the FMU library's own allocator)",
+        fmu.max_step_ns as f64 / 1e3,
+        heap_before.uordblks,
+        heap_after.uordblks
+    );
+    assert!(alloc::is_installed());
+    assert_eq!(allocs, 0, "the importer allocates in a step");
+}
+
+type Record = (u64, u64, u64);
+
+fn recorder(capacity: usize) -> (EpasObserver, std::sync::mpsc::Receiver<Vec<Record>>) {
+    struct Rec {
+        buf: Vec<Record>,
+        tx: std::sync::mpsc::Sender<Vec<Record>>,
+    }
+    impl Drop for Rec {
+        fn drop(&mut self) {
+            let _ = self.tx.send(std::mem::take(&mut self.buf));
+        }
+    }
+    let (tx, rx) = channel();
+    let mut r = Rec {
+        buf: Vec::with_capacity(capacity),
+        tx,
+    };
+    let obs: EpasObserver = Box::new(move |stamp: u64, o: &EpasOutput| {
+        if r.buf.len() < r.buf.capacity() {
+            r.buf
+                .push((stamp, o.swa.to_bits(), o.rack_velocity.to_bits()));
+        }
+    });
+    (obs, rx)
+}
+
+#[test]
+fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = ScratchDir::new("slot-rt");
+    let sine = Scenario::resolve("sine").unwrap();
+    let case = cosim::case_by_name("CS-3").unwrap();
+    let offline = cosim::run(&PlantConfig::embedded_default(), &sine, &case);
+    for fmi in ["2", "3"] {
+        let path = export(dir.path(), fmi);
+        let mut last = String::new();
+        let mut passed = false;
+        for attempt in 1..=3 {
+            let mut setup = PlantSetup::new(fmu_config(&path), sine.clone());
+            setup.coupling = Coupling::ZeroOrderHold;
+            setup.bus_prefix = format!("sp-test-{}-slot{fmi}-{attempt}", std::process::id());
+            setup.chassis_factory = io_fmi::import::chassis_factory();
+            let mut opts = PlantRunOptions::new(setup, Duration::from_secs(2));
+            let (obs, rx) = recorder(10_000);
+            opts.observer = Some(obs);
+            let r = run_plant(opts).expect("plant run with the FMU chassis");
+            let rec = rx.recv_timeout(Duration::from_secs(5)).unwrap();
+            let e = r.epas_plant.unwrap();
+            let c = r.chassis_plant.unwrap();
+            assert_eq!(c.stale_model_steps(), 0, "FMI {fmi}: {c:?}");
+            eprintln!(
+                "FMI {fmi} attempt {attempt}: {} EPAS steps, chassis compute p50/p99.9/max {:?} ns, \
+                 RT allocations {}",
+                rec.len(),
+                r.chassis.as_ref().map(|l| {
+                    let p = l.report.compute_percentiles();
+                    (p.p50, p.p999, p.max)
+                }),
+                r.rt_allocations
+            );
+            assert_eq!(r.rt_allocations, 0, "FMI {fmi}: RT allocations");
+            // A missed deadline that cost a fresh chassis value changes the trajectory
+            // legitimately: retry. (Late EPAS ticks catch their model steps up exactly.)
+            if e.stale_chassis_steps > 0 || c.lost_steps > 0 {
+                last = format!(
+                    "stale {} lost {} catch-up {}",
+                    e.stale_chassis_steps, c.lost_steps, e.catch_up_steps
+                );
+                continue;
+            }
+            assert!(rec.len() >= 1900, "FMI {fmi}: only {} steps", rec.len());
+            for &(stamp, swa, v) in &rec {
+                let s = &offline.samples[stamp as usize];
+                assert_eq!(swa, s.epas.swa.to_bits(), "FMI {fmi}: SWA at step {stamp}");
+                assert_eq!(
+                    v,
+                    s.epas.rack_velocity.to_bits(),
+                    "FMI {fmi}: rack velocity at step {stamp}"
+                );
+            }
+            passed = true;
+            break;
+        }
+        assert!(passed, "FMI {fmi}: no clean RT run in 3 attempts ({last})");
+    }
+}
+
+const RACK_SPRING: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/rack_spring.py");
+/// The spring and damper of tests/rack_spring.py, N/m and N s/m.
+const K: f64 = 20000.0;
+const C: f64 = 1500.0;
+
+fn pythonfmu_missing() -> Vec<String> {
+    let ok = Command::new("python3")
+        .args(["-c", "import pythonfmu"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        Vec::new()
+    } else {
+        vec!["python3 -c 'import pythonfmu' failed".into()]
+    }
+}
+
+/// The shared libpython of the `python3` that has PythonFMU.
+fn libpython() -> PathBuf {
+    let o = Command::new("python3")
+        .args([
+            "-c",
+            "import sysconfig as s; print(s.get_config_var('LIBDIR') + '/' + s.get_config_var('LDLIBRARY'))",
+        ])
+        .output()
+        .unwrap();
+    PathBuf::from(String::from_utf8_lossy(&o.stdout).trim())
+}
+
+#[test]
+fn a_pythonfmu_chassis_fills_the_slot() {
+    if !test_support::prerequisites(
+        "a_pythonfmu_chassis_fills_the_slot",
+        &pythonfmu_missing(),
+        "python3 -m pip install pythonfmu==0.7.0",
+    ) {
+        return;
+    }
+    let dir = ScratchDir::new("slot-pythonfmu");
+    let o = Command::new("python3")
+        .args(["-m", "pythonfmu", "build", "-f", RACK_SPRING, "-d"])
+        .arg(dir.path())
+        .output()
+        .expect("running pythonfmu");
+    assert!(
+        o.status.success(),
+        "pythonfmu build failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let path = dir.path().join("RackSpring.fmu");
+    // PythonFMU's binary embeds the interpreter without linking libpython: a host that is not
+    // Python itself must have it loaded (globally) first.
+    let libpython = libpython();
+    let c_lib = std::ffi::CString::new(libpython.as_os_str().as_encoded_bytes()).unwrap();
+    // SAFETY: a valid C string; the library stays loaded for the process.
+    let h = unsafe { libc::dlopen(c_lib.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+    assert!(!h.is_null(), "cannot load {}", libpython.display());
+    let mut fmu = FmuChassis::load(&path, DT2).unwrap();
+    assert_eq!(fmu.info().fmi_version, "2.0");
+    assert_eq!(fmu.info().model_name, "RackSpring");
+    for k in 0..50 {
+        let x = 0.004 * (k as f64 * 0.3).sin();
+        let v = 0.05 * (k as f64 * 0.3).cos();
+        let step = fmu
+            .step(
+                &SlotInput {
+                    rack_velocity: v,
+                    rack_position: x,
+                    vehicle_speed: 20.0,
+                    road_friction: 1.0,
+                },
+                DT2,
+            )
+            .unwrap_or_else(|e| panic!("step {k}: {e:?}"));
+        let expected = K * x + C * v;
+        assert!(
+            (step.output.tie_rod_force - expected).abs() <= 1e-12 * expected.abs().max(1.0),
+            "step {k}: {} N, formula {expected} N",
+            step.output.tie_rod_force
+        );
+        // Outputs the FMU does not have are zero.
+        assert_eq!(step.output.yaw_rate, 0.0);
+    }
+    let bad = |speed: f64| SlotInput {
+        rack_velocity: 0.0,
+        rack_position: 0.0,
+        vehicle_speed: speed,
+        road_friction: 1.0,
+    };
+    // A NaN output: a stale step, the FMU goes on.
+    assert_eq!(fmu.step(&bad(-1.0), DT2), Err(StepFault::NonFinite));
+    assert!(fmu.step(&bad(20.0), DT2).is_ok());
+    // A failed doStep: stale, and the instance is not called again.
+    assert_eq!(fmu.step(&bad(2000.0), DT2), Err(StepFault::Failed));
+    assert_eq!(fmu.step(&bad(20.0), DT2), Err(StepFault::Failed));
+
+    // The same FMU through the CLI: `sim --chassis fmu:...` runs and names it.
+    let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .env("LD_PRELOAD", &libpython)
+        .args(["sim", "--case", "CS-3", "--out"])
+        .arg(dir.path().join("sim"))
+        .arg("--chassis")
+        .arg(format!("fmu:{}", path.display()))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("fmu `RackSpring` (FMI 2.0"), "{stdout}");
+}
+
+/// The exported FMU's archive with `edit` applied to its entries.
+fn edited_fmu(
+    src: &Path,
+    dst: &Path,
+    edit: impl Fn(&str, Vec<u8>) -> Option<(String, Vec<u8>)>,
+) -> PathBuf {
+    let bytes = std::fs::read(src).unwrap();
+    let mut zip = ZipWriter::default();
+    for e in unzip::entries(&bytes).unwrap() {
+        let content = unzip::read(&bytes, &e).unwrap();
+        if let Some((name, content)) = edit(&e.name, content) {
+            zip.add(&name, &content, name.ends_with(".so")).unwrap();
+        }
+    }
+    std::fs::write(dst, zip.finish().unwrap()).unwrap();
+    dst.to_path_buf()
+}
+
+fn edit_xml(f: impl Fn(String) -> String) -> impl Fn(&str, Vec<u8>) -> Option<(String, Vec<u8>)> {
+    move |name, content| {
+        if name == "modelDescription.xml" {
+            let xml = String::from_utf8(content).unwrap();
+            Some((name.into(), f(xml).into_bytes()))
+        } else {
+            Some((name.into(), content))
+        }
+    }
+}
+
+fn refusal(path: &Path) -> String {
+    match FmuChassis::load(path, DT2) {
+        Ok(_) => panic!("{} was accepted", path.display()),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn wrong_fmus_are_refused_naming_what_is_wrong() {
+    let dir = ScratchDir::new("slot-refusals");
+    for fmi in ["2", "3"] {
+        let good = export(dir.path(), fmi);
+        let out = |n: &str| dir.path().join(format!("{n}-{fmi}.fmu"));
+
+        let p = edited_fmu(
+            &good,
+            &out("missing"),
+            edit_xml(|x| x.replace("name=\"tie_rod_force\"", "name=\"rod_force\"")),
+        );
+        let e = refusal(&p);
+        assert!(e.contains("no variable `tie_rod_force`"), "{e}");
+
+        let p = edited_fmu(
+            &good,
+            &out("me-only"),
+            edit_xml(|x| x.replace("<CoSimulation ", "<ModelExchange ")),
+        );
+        let e = refusal(&p);
+        assert!(
+            e.contains("no Co-Simulation interface") && e.contains("ModelExchange"),
+            "{e}"
+        );
+
+        let p = edited_fmu(&good, &out("platform"), |name, content| {
+            let moved = name
+                .replace("binaries/linux64/", "binaries/darwin64/")
+                .replace("binaries/x86_64-linux/", "binaries/aarch64-darwin/");
+            Some((moved, content))
+        });
+        let e = refusal(&p);
+        assert!(
+            e.contains("no binary for x86-64 Linux") && e.contains("darwin"),
+            "{e}"
+        );
+
+        let p = edited_fmu(
+            &good,
+            &out("causality"),
+            edit_xml(|x| {
+                x.lines()
+                    .map(|l| {
+                        if l.contains("name=\"rack_velocity\"") {
+                            l.replace("causality=\"input\"", "causality=\"local\"")
+                        } else {
+                            l.to_string()
+                        }
+                    })
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            }),
+        );
+        let e = refusal(&p);
+        assert!(
+            e.contains("`rack_velocity` has causality `local`") && e.contains("`input`"),
+            "{e}"
+        );
+    }
+    let junk = dir.path().join("junk.fmu");
+    std::fs::write(&junk, b"not a zip").unwrap();
+    let e = refusal(&junk);
+    assert!(e.contains("not a readable FMU archive"), "{e}");
+    let e = refusal(&dir.path().join("absent.fmu"));
+    assert!(e.contains("cannot read FMU"), "{e}");
+}
+
+#[test]
+fn offline_commands_refuse_the_can_provider() {
+    for cmd in [&["sim"][..], &["paper"][..]] {
+        let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+            .args(cmd)
+            .args(["--chassis", "can", "--out"])
+            .arg(std::env::temp_dir().join(format!("sp-slot-can-{}", std::process::id())))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{cmd:?} accepted --chassis can");
+        assert!(
+            stderr.contains("runs offline") && stderr.contains("`can`"),
+            "{cmd:?}: {stderr}"
+        );
+    }
+}
