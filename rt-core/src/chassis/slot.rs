@@ -144,11 +144,11 @@ pub fn sane_road_friction(mu: f64) -> f64 {
 /// tools pass one that knows FMUs (io-fmi's importer); [`ChassisFactory::native_only`] is
 /// rt-core's own.
 #[derive(Clone)]
-pub struct ChassisFactory(
-    std::sync::Arc<
-        dyn Fn(&crate::config::PlantConfig) -> Result<Box<dyn ChassisModel>, String> + Send + Sync,
-    >,
-);
+pub struct ChassisFactory(std::sync::Arc<BuildFn>);
+
+/// What a [`ChassisFactory`] calls.
+type BuildFn =
+    dyn Fn(&crate::config::PlantConfig) -> Result<Box<dyn ChassisModel>, String> + Send + Sync;
 
 impl ChassisFactory {
     pub fn new(

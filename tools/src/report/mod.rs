@@ -130,6 +130,8 @@ pub struct RunInfo {
     /// The run was stopped by a signal before its end (a soak's `soak.interrupted`): its
     /// verdict is INTERRUPTED, never PASS.
     pub interrupted: bool,
+    /// What filled the chassis slot (`chassis.provider` of a run, `soak.chassis_provider`).
+    pub chassis_provider: Option<Value>,
 }
 
 const FAULT_HEADER: [&str; 8] = [
@@ -233,6 +235,12 @@ pub fn read_run_info(dir: &Path) -> Result<RunInfo> {
             .push(p.file_name().unwrap().to_string_lossy().into_owned());
         if let Some(pf) = v.get("platform") {
             info.platform.get_or_insert_with(|| pf.clone());
+        }
+        if let Some(cp) = v
+            .pointer("/chassis/provider")
+            .or_else(|| v.pointer("/soak/chassis_provider"))
+        {
+            info.chassis_provider.get_or_insert_with(|| cp.clone());
         }
         for cand in [
             v.get("baseline"),
@@ -694,6 +702,18 @@ pub fn generate(dir: &Path, budgets: &Budgets) -> Result<ReportSummary> {
             "The run recorded no platform facts (no JSON with a `platform` object).".into(),
         )),
     }
+    if let Some(cp) = &info.chassis_provider {
+        let field = |k: &str| cp.get(k).and_then(|v| v.as_str()).unwrap_or("");
+        blocks.push(Block::Para(match field("kind") {
+            "fmu" => format!(
+                "Chassis slot: FMU `{}` (FMI {}, {}).",
+                field("model_name"),
+                field("fmi_version"),
+                field("path")
+            ),
+            kind => format!("Chassis slot: {kind}."),
+        }));
+    }
     if let Some(t) = series.iter().find_map(|s| s.start_time_s) {
         blocks.push(Block::Para(format!(
             "Run started at {t:.3} s since the Unix epoch (the logs' StartTime)."
@@ -889,6 +909,7 @@ pub fn generate(dir: &Path, budgets: &Budgets) -> Result<ReportSummary> {
         "checks": checks,
         "invariants": info.invariants,
         "platform": info.platform,
+        "chassis_provider": info.chassis_provider,
         "baseline": info.baseline,
     });
     let jp = dir.join("report.json");
