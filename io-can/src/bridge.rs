@@ -35,8 +35,13 @@ pub mod fault {
     pub const OUTPUT_CLAMPED: u16 = 1 << 8;
     /// The transport failed to send a frame (event, reported by the caller).
     pub const TX_ERROR: u16 = 1 << 9;
+    /// RACK_LOAD was received and then stopped for longer than its timeout (state).
+    pub const RACK_LOAD_STALE: u16 = 1 << 10;
+    /// ROAD_FRICTION was received and then stopped for longer than its timeout (state).
+    pub const FRICTION_STALE: u16 = 1 << 11;
     /// Bits that describe a current state rather than an event.
-    pub const STATE_BITS: u16 = LINK_LOST | ADAS_STALE | SPEED_STALE;
+    pub const STATE_BITS: u16 =
+        LINK_LOST | ADAS_STALE | SPEED_STALE | RACK_LOAD_STALE | FRICTION_STALE;
 }
 
 /// Timing and limits of the bridge.
@@ -52,6 +57,10 @@ pub struct BridgeConfig {
     pub adas_timeout: Duration,
     /// VEHICLE_SPEED older than this is ignored (default 100 ms).
     pub speed_timeout: Duration,
+    /// RACK_LOAD older than this is no fresh rack load (default 30 ms).
+    pub rack_load_timeout: Duration,
+    /// ROAD_FRICTION older than this is ignored (default 100 ms).
+    pub friction_timeout: Duration,
     /// Per-message period overrides by message name (default: the DBC's GenMsgCycleTime).
     /// Inbound periods only enter the bus-load figure; outbound ones set the send rate.
     pub periods: Vec<(String, Duration)>,
@@ -71,6 +80,8 @@ impl Default for BridgeConfig {
             fade_time: Duration::from_millis(100),
             adas_timeout: Duration::from_millis(100),
             speed_timeout: Duration::from_millis(100),
+            rack_load_timeout: Duration::from_millis(30),
+            friction_timeout: Duration::from_millis(100),
             periods: Vec::new(),
             max_bus_load: 0.8,
             tx_slack: Duration::from_micros(500),
@@ -156,6 +167,16 @@ pub enum InboundUpdate {
         /// m/s.
         speed_mps: Option<f64>,
     },
+    /// New rack load from the simulator's vehicle model (N, clamped to the DBC range).
+    RackLoad {
+        /// Tie-rod force along the rack, N (positive opposes positive rack motion).
+        force_n: f64,
+    },
+    /// New road friction (None when the sender marks it invalid).
+    RoadFriction {
+        /// Scale on the tyres' friction coefficient (1 = the configured road).
+        friction: Option<f64>,
+    },
 }
 
 /// Why an inbound frame was dropped.
@@ -182,10 +203,23 @@ pub struct PlantInputs {
     pub adas_enabled: bool,
     /// Vehicle-speed override, m/s, when valid and fresh.
     pub speed_override_mps: Option<f64>,
+    /// The newest RACK_LOAD, when fresh (within the rack-load timeout).
+    pub rack_load: Option<RackLoadSample>,
+    /// Road-friction scale, when valid and fresh.
+    pub road_friction: Option<f64>,
     /// Link-lost state.
     pub link_lost: bool,
     /// Current PS_CanFaults bits (state bits and events not yet reported).
     pub can_faults: u16,
+}
+
+/// A RACK_LOAD value with its receive time.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RackLoadSample {
+    /// Tie-rod force along the rack, N (positive opposes positive rack motion).
+    pub force_n: f64,
+    /// Receive time (CLOCK_MONOTONIC), ns.
+    pub rx_ns: u64,
 }
 
 /// The plant values the bridge sends; the runtime maps its model outputs into this.
@@ -199,6 +233,8 @@ pub struct PlantOutputs {
     pub rack_position_m: f64,
     /// Rack (tie-rod) force, N.
     pub rack_force_n: f64,
+    /// Rack velocity, m/s (positive = towards a left turn).
+    pub rack_velocity_mps: f64,
     /// Plant mode (PS_Mode: 0 INIT, 1 RUN, 2 DEGRADED, 3 FAULT, 4 REPLAY).
     pub mode: u8,
     /// Plant fault bits (PS_PlantFaults).
@@ -237,6 +273,10 @@ pub struct BridgeStats {
     pub tx_frames: u64,
     /// Send failures reported through `note_tx_error`.
     pub tx_errors: u64,
+    /// RACK_LOAD frames accepted.
+    pub rack_load_frames: u64,
+    /// ROAD_FRICTION frames accepted.
+    pub friction_frames: u64,
     /// Outbound values clamped (out of range).
     pub out_clamped: u64,
     /// Outbound NaN values (sent as 0).
@@ -273,6 +313,16 @@ impl BridgeStats {
     }
 }
 
+/// Which inbound message a frame is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Inbound {
+    Driver,
+    Adas,
+    Speed,
+    RackLoad,
+    Friction,
+}
+
 #[derive(Clone, Copy, Debug, Default)]
 struct InState {
     last_counter: Option<u8>,
@@ -294,6 +344,9 @@ const OUT_STATUS: usize = 2;
 const OUT_DIAG: usize = 3;
 /// Most frames one `encode_outputs` call can produce.
 pub const MAX_OUTPUT_FRAMES: usize = 4;
+/// Inbound messages the bridge knows (DRIVER_TORQUE, ADAS_REQUEST, VEHICLE_SPEED, RACK_LOAD,
+/// ROAD_FRICTION).
+pub const MAX_INBOUND: usize = 5;
 
 /// The CAN bridge state machine.
 #[derive(Clone, Debug)]
@@ -304,10 +357,16 @@ pub struct Bridge {
     fade_ns: u64,
     adas_timeout_ns: u64,
     speed_timeout_ns: u64,
+    rack_load_timeout_ns: u64,
+    friction_timeout_ns: u64,
     start_ns: Option<u64>,
     driver: InState,
     adas: InState,
     speed: InState,
+    rack_load: InState,
+    friction: InState,
+    rack_load_n: f64,
+    friction_value: Option<f64>,
     driver_torque_nm: f64,
     torque_at_loss_nm: f64,
     adas_torque_nm: f64,
@@ -398,10 +457,16 @@ impl Bridge {
             fade_ns: ns(cfg.fade_time),
             adas_timeout_ns: ns(cfg.adas_timeout),
             speed_timeout_ns: ns(cfg.speed_timeout),
+            rack_load_timeout_ns: ns(cfg.rack_load_timeout),
+            friction_timeout_ns: ns(cfg.friction_timeout),
             start_ns: None,
             driver: InState::default(),
             adas: InState::default(),
             speed: InState::default(),
+            rack_load: InState::default(),
+            friction: InState::default(),
+            rack_load_n: 0.0,
+            friction_value: None,
             driver_torque_nm: 0.0,
             torque_at_loss_nm: 0.0,
             adas_torque_nm: 0.0,
@@ -430,12 +495,27 @@ impl Bridge {
     }
 
     /// Inbound ids (id, extended): what the transport's kernel filter should pass.
-    pub fn inbound_ids(&self) -> [Option<(u32, bool)>; 3] {
-        let mut ids = [None; 3];
+    pub fn inbound_ids(&self) -> [Option<(u32, bool)>; MAX_INBOUND] {
+        let mut ids = [None; MAX_INBOUND];
         for (slot, (_, m)) in ids.iter_mut().zip(self.layout.inbound()) {
             *slot = Some((m.id, m.extended));
         }
         ids
+    }
+
+    /// The newest accepted RACK_LOAD, fresh or not (None before the first).
+    pub fn last_rack_load(&self) -> Option<RackLoadSample> {
+        self.rack_load.last_rx_ns.map(|rx_ns| RackLoadSample {
+            force_n: self.rack_load_n,
+            rx_ns,
+        })
+    }
+
+    /// The newest RACK_LOAD when it is fresh at `now_ns` (within the rack-load timeout).
+    /// Pure: unlike [`Bridge::poll`] it changes no state.
+    pub fn rack_load_at(&self, now_ns: u64) -> Option<RackLoadSample> {
+        self.last_rack_load()
+            .filter(|s| now_ns.saturating_sub(s.rx_ns) <= self.rack_load_timeout_ns)
     }
 
     /// Receive time of the last accepted DRIVER_TORQUE (for end-to-end latency).
@@ -542,44 +622,43 @@ impl Bridge {
         self.touch(now_ns);
         self.stats.rx_frames += 1;
         let l = self.layout;
-        let which = if l.driver.msg.matches(f) {
-            0
-        } else if l.adas.is_some_and(|a| a.msg.matches(f)) {
-            1
-        } else if l.speed.is_some_and(|s| s.msg.matches(f)) {
-            2
+        let (which, msg, st) = if l.driver.msg.matches(f) {
+            (Inbound::Driver, l.driver.msg, &mut self.driver)
+        } else if let Some(a) = l.adas.filter(|a| a.msg.matches(f)) {
+            (Inbound::Adas, a.msg, &mut self.adas)
+        } else if let Some(s) = l.speed.filter(|s| s.msg.matches(f)) {
+            (Inbound::Speed, s.msg, &mut self.speed)
+        } else if let Some(r) = l.rack_load.filter(|r| r.msg.matches(f)) {
+            (Inbound::RackLoad, r.msg, &mut self.rack_load)
+        } else if let Some(r) = l.friction.filter(|r| r.msg.matches(f)) {
+            (Inbound::Friction, r.msg, &mut self.friction)
         } else {
             return self.reject(Reject::UnknownId);
         };
-        let res = match which {
-            0 => Self::check(
-                &l.driver.msg,
-                &mut self.driver,
-                f,
-                &mut self.stats,
-                &mut self.events,
-            ),
-            1 => Self::check(
-                &l.adas.map(|a| a.msg).unwrap_or(l.driver.msg),
-                &mut self.adas,
-                f,
-                &mut self.stats,
-                &mut self.events,
-            ),
-            _ => Self::check(
-                &l.speed.map(|s| s.msg).unwrap_or(l.driver.msg),
-                &mut self.speed,
-                f,
-                &mut self.stats,
-                &mut self.events,
-            ),
-        };
-        if let Err(r) = res {
+        if let Err(r) = Self::check(&msg, st, f, &mut self.stats, &mut self.events) {
             return self.reject(r);
         }
         self.stats.rx_accepted += 1;
-        let upd = match (which, l.adas, l.speed) {
-            (1, Some(a), _) => {
+        let upd = match (which, l.adas, l.speed, l.rack_load, l.friction) {
+            (Inbound::RackLoad, _, _, Some(r), _) => {
+                let force_n = self.value(&r.force, &f.data);
+                self.rack_load.last_rx_ns = Some(now_ns);
+                self.rack_load.stale = false;
+                self.rack_load_n = force_n;
+                self.stats.rack_load_frames += 1;
+                InboundUpdate::RackLoad { force_n }
+            }
+            (Inbound::Friction, _, _, _, Some(r)) => {
+                // An invalid value is not a value: no range check on it.
+                let valid = r.valid.raw_bits(&f.data) != 0;
+                let friction = valid.then(|| self.value(&r.friction, &f.data));
+                self.friction.last_rx_ns = Some(now_ns);
+                self.friction.stale = false;
+                self.friction_value = friction;
+                self.stats.friction_frames += 1;
+                InboundUpdate::RoadFriction { friction }
+            }
+            (Inbound::Adas, Some(a), _, _, _) => {
                 let t = self.value(&a.torque, &f.data);
                 let en = a.enable.raw_bits(&f.data) != 0;
                 self.adas.last_rx_ns = Some(now_ns);
@@ -591,7 +670,7 @@ impl Bridge {
                     enabled: en,
                 }
             }
-            (2, _, Some(s)) => {
+            (Inbound::Speed, _, Some(s), _, _) => {
                 let v = self.value(&s.speed, &f.data);
                 let valid = s.valid.raw_bits(&f.data) != 0;
                 self.speed.last_rx_ns = Some(now_ns);
@@ -656,12 +735,24 @@ impl Bridge {
         };
         let adas_stale = Self::stale(&mut self.adas, now_ns, self.adas_timeout_ns);
         let speed_stale = Self::stale(&mut self.speed, now_ns, self.speed_timeout_ns);
+        let rack_load_stale = Self::stale(&mut self.rack_load, now_ns, self.rack_load_timeout_ns);
+        let friction_stale = Self::stale(&mut self.friction, now_ns, self.friction_timeout_ns);
         let adas_on = self.adas_enabled && !adas_stale && self.adas.last_rx_ns.is_some();
         PlantInputs {
             driver_torque_nm,
             adas_torque_nm: if adas_on { self.adas_torque_nm } else { 0.0 },
             adas_enabled: adas_on,
             speed_override_mps: if speed_stale { None } else { self.speed_mps },
+            rack_load: if rack_load_stale {
+                None
+            } else {
+                self.last_rack_load()
+            },
+            road_friction: if friction_stale {
+                None
+            } else {
+                self.friction_value
+            },
             link_lost: self.link_lost,
             can_faults: self.can_faults(),
         }
@@ -678,6 +769,12 @@ impl Bridge {
         }
         if self.speed.stale {
             f |= fault::SPEED_STALE;
+        }
+        if self.rack_load.stale {
+            f |= fault::RACK_LOAD_STALE;
+        }
+        if self.friction.stale {
+            f |= fault::FRICTION_STALE;
         }
         f
     }
@@ -751,6 +848,9 @@ impl Bridge {
                 let mut f = r.msg.blank();
                 self.put(&r.position, &mut f.data, o.rack_position_m);
                 self.put(&r.force, &mut f.data, o.rack_force_n);
+                if let Some(v) = &r.velocity {
+                    self.put(v, &mut f.data, o.rack_velocity_mps);
+                }
                 out[n] = self.seal(&r.msg, OUT_RACK, f);
                 self.sent(OUT_RACK, now_ns);
                 n += 1;

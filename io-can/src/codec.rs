@@ -670,6 +670,8 @@ pub enum Dimension {
     Length,
     /// N.
     Force,
+    /// Dimensionless (a ratio or scale, e.g. the road friction).
+    Ratio,
 }
 
 /// SI units per DBC unit for the units the bridge understands, e.g. `deg` -> pi/180 rad.
@@ -691,6 +693,8 @@ pub fn si_per_unit(unit: &str, dim: Dimension) -> Option<f64> {
         (Dimension::Length, "um" | "µm") => 1e-6,
         (Dimension::Force, "N") => 1.0,
         (Dimension::Force, "kN") => 1000.0,
+        (Dimension::Ratio, "" | "-" | "1") => 1.0,
+        (Dimension::Ratio, "%") => 0.01,
         _ => return None,
     })
 }

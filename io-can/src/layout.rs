@@ -17,9 +17,13 @@ pub mod names {
     pub const ADAS_REQUEST: &str = "ADAS_REQUEST";
     /// In: vehicle-speed override.
     pub const VEHICLE_SPEED: &str = "VEHICLE_SPEED";
+    /// In: the simulator's rack load (runtime.chassis = "can").
+    pub const RACK_LOAD: &str = "RACK_LOAD";
+    /// In: road friction under the simulator's tyres.
+    pub const ROAD_FRICTION: &str = "ROAD_FRICTION";
     /// Out: steering-wheel angle and rate.
     pub const STEERING_STATE: &str = "STEERING_STATE";
-    /// Out: rack position and force.
+    /// Out: rack position, force and velocity.
     pub const RACK_STATE: &str = "RACK_STATE";
     /// Out: mode, faults, overruns.
     pub const PLANT_STATUS: &str = "PLANT_STATUS";
@@ -107,6 +111,26 @@ pub struct SpeedLayout {
     pub valid: SignalDesc,
 }
 
+/// RACK_LOAD.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RackLoadLayout {
+    /// The message.
+    pub msg: MsgLayout,
+    /// RL_TieRodForce, N.
+    pub force: Scaled,
+}
+
+/// ROAD_FRICTION.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrictionLayout {
+    /// The message.
+    pub msg: MsgLayout,
+    /// RF_Friction, dimensionless.
+    pub friction: Scaled,
+    /// RF_Valid.
+    pub valid: SignalDesc,
+}
+
 /// STEERING_STATE.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SteeringLayout {
@@ -127,6 +151,8 @@ pub struct RackLayout {
     pub position: Scaled,
     /// RS_Force, N.
     pub force: Scaled,
+    /// RS_Velocity, m/s (optional: a DBC from before it was added has none).
+    pub velocity: Option<Scaled>,
 }
 
 /// PLANT_STATUS (raw-coded fields).
@@ -174,6 +200,10 @@ pub struct Layout {
     pub adas: Option<AdasLayout>,
     /// Optional inputs.
     pub speed: Option<SpeedLayout>,
+    /// Optional inputs.
+    pub rack_load: Option<RackLoadLayout>,
+    /// Optional inputs.
+    pub friction: Option<FrictionLayout>,
     /// Outputs.
     pub steering: Option<SteeringLayout>,
     /// Outputs.
@@ -242,6 +272,21 @@ impl Layout {
             }),
             None => None,
         };
+        let rack_load = match ctx(names::RACK_LOAD) {
+            Some(c) => Some(RackLoadLayout {
+                msg: c.msg()?,
+                force: c.scaled("RL_TieRodForce", Dimension::Force)?,
+            }),
+            None => None,
+        };
+        let friction = match ctx(names::ROAD_FRICTION) {
+            Some(c) => Some(FrictionLayout {
+                msg: c.msg()?,
+                friction: c.scaled("RF_Friction", Dimension::Ratio)?,
+                valid: c.sig("RF_Valid")?,
+            }),
+            None => None,
+        };
         let steering = match ctx(names::STEERING_STATE) {
             Some(c) => Some(SteeringLayout {
                 msg: c.msg()?,
@@ -255,6 +300,10 @@ impl Layout {
                 msg: c.msg()?,
                 position: c.scaled("RS_Position", Dimension::Length)?,
                 force: c.scaled("RS_Force", Dimension::Force)?,
+                velocity: match c.m.signal("RS_Velocity") {
+                    Some(_) => Some(c.scaled("RS_Velocity", Dimension::Speed)?),
+                    None => None,
+                },
             }),
             None => None,
         };
@@ -285,6 +334,8 @@ impl Layout {
             driver,
             adas,
             speed,
+            rack_load,
+            friction,
             steering,
             rack,
             status,
@@ -298,6 +349,8 @@ impl Layout {
             Some((names::DRIVER_TORQUE, self.driver.msg)),
             self.adas.map(|a| (names::ADAS_REQUEST, a.msg)),
             self.speed.map(|s| (names::VEHICLE_SPEED, s.msg)),
+            self.rack_load.map(|r| (names::RACK_LOAD, r.msg)),
+            self.friction.map(|f| (names::ROAD_FRICTION, f.msg)),
         ]
         .into_iter()
         .flatten()

@@ -44,7 +44,8 @@ pub mod transport;
 
 pub use bridge::{
     fault, worst_case_frame_bits, Bridge, BridgeConfig, BridgeError, BridgeStats, BusLoad,
-    InboundUpdate, PlantInputs, PlantOutputs, Reject, MAX_OUTPUT_FRAMES,
+    InboundUpdate, PlantInputs, PlantOutputs, RackLoadSample, Reject, MAX_INBOUND,
+    MAX_OUTPUT_FRAMES,
 };
 pub use candump::{CandumpError, CandumpReader, CandumpWriter, Direction, LogRecord, Replay};
 pub use codec::{ByteOrder, Database, DbcError, Decoded, MessageDesc, PackStatus, SignalDesc};

@@ -1,5 +1,5 @@
-//! The simulator side of the link: encodes DRIVER_TORQUE / ADAS_REQUEST / VEHICLE_SPEED and
-//! decodes the plant's frames. What `steerplant drive` and the soak test's fault injection use.
+//! The simulator side of the link: encodes DRIVER_TORQUE / ADAS_REQUEST / VEHICLE_SPEED /
+//! RACK_LOAD / ROAD_FRICTION and decodes the plant's frames. What `steerplant drive` and the soak test's fault injection use.
 
 use crate::codec::{Database, DbcError, PackStatus};
 use crate::e2e::{E2e, E2eCheck};
@@ -10,8 +10,15 @@ use crate::layout::{Layout, MsgLayout, Scaled};
 #[derive(Clone, Debug)]
 pub struct DriverEncoder {
     layout: Layout,
-    counters: [u8; 3],
+    counters: [u8; 5],
 }
+
+/// [`DriverEncoder`]'s counter slots.
+const C_DRIVER: usize = 0;
+const C_ADAS: usize = 1;
+const C_SPEED: usize = 2;
+const C_RACK_LOAD: usize = 3;
+const C_FRICTION: usize = 4;
 
 fn seal(msg: &MsgLayout, counter: &mut u8, mut f: Frame) -> Frame {
     if let Some(e2e) = msg.e2e {
@@ -31,7 +38,7 @@ impl DriverEncoder {
     pub fn new(db: &Database) -> Result<DriverEncoder, DbcError> {
         Ok(DriverEncoder {
             layout: Layout::from_db(db)?,
-            counters: [0; 3],
+            counters: [0; 5],
         })
     }
 
@@ -50,7 +57,7 @@ impl DriverEncoder {
         let d = self.layout.driver;
         let mut f = d.msg.blank();
         let st = put(&d.torque, &mut f.data, torque_nm);
-        (seal(&d.msg, &mut self.counters[0], f), st)
+        (seal(&d.msg, &mut self.counters[C_DRIVER], f), st)
     }
 
     /// DRIVER_TORQUE with a raw torque value, clamped only to the bit field, so that values
@@ -59,7 +66,7 @@ impl DriverEncoder {
         let d = self.layout.driver;
         let mut f = d.msg.blank();
         d.torque.sig.encode_raw(&mut f.data, raw);
-        seal(&d.msg, &mut self.counters[0], f)
+        seal(&d.msg, &mut self.counters[C_DRIVER], f)
     }
 
     /// ADAS_REQUEST, when the DBC has it.
@@ -68,7 +75,7 @@ impl DriverEncoder {
         let mut f = a.msg.blank();
         put(&a.torque, &mut f.data, torque_nm);
         a.enable.set_raw_bits(&mut f.data, u64::from(enabled));
-        Some(seal(&a.msg, &mut self.counters[1], f))
+        Some(seal(&a.msg, &mut self.counters[C_ADAS], f))
     }
 
     /// VEHICLE_SPEED (None = not valid), when the DBC has it.
@@ -78,14 +85,52 @@ impl DriverEncoder {
         put(&s.speed, &mut f.data, speed_mps.unwrap_or(0.0));
         s.valid
             .set_raw_bits(&mut f.data, u64::from(speed_mps.is_some()));
-        Some(seal(&s.msg, &mut self.counters[2], f))
+        Some(seal(&s.msg, &mut self.counters[C_SPEED], f))
+    }
+
+    /// RACK_LOAD with `force_n` (clamped to the DBC range; NaN sends 0), when the DBC has it.
+    pub fn rack_load(&mut self, force_n: f64) -> Option<Frame> {
+        let r = self.layout.rack_load?;
+        let mut f = r.msg.blank();
+        put(&r.force, &mut f.data, force_n);
+        Some(seal(&r.msg, &mut self.counters[C_RACK_LOAD], f))
+    }
+
+    /// RACK_LOAD with a raw force value, clamped only to the bit field (fault injection:
+    /// values outside the DBC range). CRC and counter are valid.
+    pub fn rack_load_raw(&mut self, raw: i128) -> Option<Frame> {
+        let r = self.layout.rack_load?;
+        let mut f = r.msg.blank();
+        r.force.sig.encode_raw(&mut f.data, raw);
+        Some(seal(&r.msg, &mut self.counters[C_RACK_LOAD], f))
+    }
+
+    /// ROAD_FRICTION (None = not valid), when the DBC has it.
+    pub fn road_friction(&mut self, friction: Option<f64>) -> Option<Frame> {
+        let r = self.layout.friction?;
+        let mut f = r.msg.blank();
+        if let Some(v) = friction {
+            put(&r.friction, &mut f.data, v);
+        }
+        r.valid.set_raw_bits(&mut f.data, u64::from(friction.is_some()));
+        Some(seal(&r.msg, &mut self.counters[C_FRICTION], f))
+    }
+
+    /// Skips `n` RACK_LOAD counter values (fault injection: a counter jump of n + 1).
+    pub fn skip_rack_load_counter(&mut self, n: u8) {
+        if let Some(e2e) = self.layout.rack_load.and_then(|r| r.msg.e2e) {
+            let m = e2e.modulus();
+            let c = &mut self.counters[C_RACK_LOAD];
+            *c = ((u16::from(*c) + u16::from(n)) % m) as u8;
+        }
     }
 
     /// Skips `n` DRIVER_TORQUE counter values (fault injection: a counter jump of n + 1).
     pub fn skip_driver_counter(&mut self, n: u8) {
         if let Some(e2e) = self.layout.driver.msg.e2e {
             let m = e2e.modulus();
-            self.counters[0] = ((u16::from(self.counters[0]) + u16::from(n)) % m) as u8;
+            let c = &mut self.counters[C_DRIVER];
+            *c = ((u16::from(*c) + u16::from(n)) % m) as u8;
         }
     }
 
@@ -118,6 +163,8 @@ pub enum PlantMessage {
         position_m: f64,
         /// N.
         force_n: f64,
+        /// m/s (0 when the DBC's RACK_STATE has no RS_Velocity).
+        velocity_mps: f64,
     },
     /// PLANT_STATUS.
     PlantStatus {
@@ -201,6 +248,7 @@ impl PlantDecoder {
                 PlantMessage::RackState {
                     position_m: val(&r.position),
                     force_n: val(&r.force),
+                    velocity_mps: r.velocity.as_ref().map_or(0.0, val),
                 },
             )
         } else if let Some(s) = l.status.filter(|s| s.msg.matches(f)) {

@@ -22,6 +22,9 @@ pub struct CanParams {
     /// With `runtime.chassis = "can"`: a RACK_LOAD older than this makes the chassis step
     /// stale (the staleness fault and the stand-in rack load take over), ms.
     pub rack_load_timeout_ms: f64,
+    /// ROAD_FRICTION older than this is ignored (the configured road, 1.0, is used), ms.
+    #[serde(default = "default_road_friction_timeout_ms")]
+    pub road_friction_timeout_ms: f64,
     /// Refuse rates whose worst-case bus load exceeds this fraction.
     pub max_bus_load: f64,
     /// Message periods by DBC message name, ms (default: the DBC's GenMsgCycleTime). Outbound
@@ -39,10 +42,15 @@ impl Default for CanParams {
             adas_timeout_ms: 100.0,
             speed_timeout_ms: 100.0,
             rack_load_timeout_ms: 30.0,
+            road_friction_timeout_ms: default_road_friction_timeout_ms(),
             max_bus_load: 0.8,
             periods_ms: BTreeMap::new(),
         }
     }
+}
+
+fn default_road_friction_timeout_ms() -> f64 {
+    100.0
 }
 
 /// Longest timeout or period accepted, ms: beyond it a "real-time" link means nothing.
@@ -74,6 +82,13 @@ impl Validate for CanParams {
             prefix,
             "rack_load_timeout_ms",
             self.rack_load_timeout_ms,
+            1.0,
+            MAX_MS,
+        )?;
+        in_range(
+            prefix,
+            "road_friction_timeout_ms",
+            self.road_friction_timeout_ms,
             1.0,
             MAX_MS,
         )?;

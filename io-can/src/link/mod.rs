@@ -26,11 +26,13 @@
 //! `tick_to_wire` (grid instant -> that tick's STEERING_STATE sent), and feeds the phase lock
 //! ([`phase_lock`]) with each frame's lead before its tick.
 
+mod chassis;
 mod latency;
 pub mod phase_lock;
 mod record;
 mod worker;
 
+pub use chassis::CanChassisStats;
 pub use latency::{Series, SeriesLog};
 pub use phase_lock::{LockState, PhaseLock, PhaseLockConfig};
 pub use record::{RecordSink, Recorder};
@@ -46,7 +48,9 @@ use rt_core::can_params::CanParams;
 use rt_core::config::PlantConfig;
 use rt_core::runtime::stats::write_percentile_distribution;
 use rt_core::runtime::thread::spawn_rt_after_setup;
-use rt_core::runtime::{reporter, GridSync, Percentiles, RtSpec, RtStatus, TickSync};
+use rt_core::runtime::{
+    reporter, ChassisProvider, GridSync, Percentiles, RtSpec, RtStatus, TickSync,
+};
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -114,6 +118,8 @@ pub fn bridge_config(can: &CanParams) -> BridgeConfig {
         fade_time: ms(can.fade_ms),
         adas_timeout: ms(can.adas_timeout_ms),
         speed_timeout: ms(can.speed_timeout_ms),
+        rack_load_timeout: ms(can.rack_load_timeout_ms),
+        friction_timeout: ms(can.road_friction_timeout_ms),
         periods: can
             .periods_ms
             .iter()
@@ -231,6 +237,8 @@ pub struct CanLinkReport {
     pub allocations: u64,
     /// What the real-time setup of the link thread achieved.
     pub rt_status: RtStatus,
+    /// `runtime.chassis = "can"`: the chassis steps the link published from RACK_LOAD.
+    pub chassis: Option<CanChassisStats>,
 }
 
 impl CanLinkReport {
@@ -284,6 +292,20 @@ impl CanLinkReport {
             self.replayed,
             self.allocations
         ));
+        if let Some(c) = &self.chassis {
+            s.push_str(&format!(
+                "can chassis (runtime.chassis = can): RACK_LOAD frames {}, chassis steps \
+                 published {}, boundaries without a fresh RACK_LOAD {}, EPAS restarts {}; rack \
+                 load age at use mean {:.2} ms, max {:.2} ms; ROAD_FRICTION frames {}\n",
+                b.rack_load_frames,
+                c.steps_published,
+                c.boundaries_missed,
+                c.restarts,
+                c.mean_age_ms,
+                c.max_age_ms,
+                b.friction_frames
+            ));
+        }
         s.push_str(&format!(
             "can sync {}: {}; locked {} times, lost {}; time to lock {}; phase error while \
              locked p50 {:.1} / p99 {:.1} / max {:.1} us (margin {} us); grid offset {:.1} us \
@@ -406,6 +428,7 @@ impl CanLink {
             replayed: summary.replayed,
             allocations: summary.allocations,
             rt_status: self.status,
+            chassis: summary.chassis,
         })
     }
 }
@@ -536,6 +559,9 @@ pub fn start_with(
         ..SyncReport::default()
     };
 
+    let chassis_ratio = (rt.chassis_provider() == ChassisProvider::Can)
+        .then(|| rt.chassis_ratio().max(1));
+    let chassis_over_can = chassis_ratio.is_some();
     let live = Arc::new(LinkLive::default());
     let (latency, latency_writer) =
         latency::start(crate::monotonic_ns()).context("starting the CAN latency writer")?;
@@ -554,13 +580,14 @@ pub fn start_with(
         sync: sync.clone(),
         lock,
         sync_report,
+        chassis_ratio,
     };
     let stop2 = stop.clone();
     // Ports are built at normal priority: a second plant on the same prefix is refused before
     // this thread could take the CPU from a running one.
     let thread = spawn_rt_after_setup(
         spec,
-        move |_spec| match worker::Ports::open(&prefix, &node) {
+        move |_spec| match worker::Ports::open(&prefix, &node, chassis_over_can) {
             Ok(p) => {
                 let _ = ready_tx.send(Ok(()));
                 Ok(p)

@@ -1,5 +1,6 @@
 //! The link thread's loop (see the module documentation of [`super`]).
 
+use super::chassis::{CanChassis, CanChassisStats};
 use super::latency::{LatencyRecorder, Series};
 use super::phase_lock::{LockState, PhaseLock};
 use super::record::RecordSink;
@@ -12,7 +13,7 @@ use crate::{
 use hdrhistogram::Histogram;
 use rt_core::bus::{
     Bus, BusReader, BusWriter, ChassisStatePayload, DriverCommand, EpasStatePayload,
-    PlantStatusPayload,
+    PlantStatusPayload, RackLoadPayload,
 };
 use rt_core::runtime::stats::new_histogram;
 use rt_core::runtime::timer::{Clock, MonotonicClock};
@@ -37,17 +38,27 @@ pub(crate) struct Ports {
     epas: BusReader<EpasStatePayload>,
     status: BusReader<PlantStatusPayload>,
     chassis: BusReader<ChassisStatePayload>,
+    rack_load: BusWriter<RackLoadPayload>,
+    /// `runtime.chassis = "can"`: the chassis-state writer (no chassis loop runs).
+    chassis_writer: Option<BusWriter<ChassisStatePayload>>,
     _bus: Bus,
 }
 
 impl Ports {
-    pub(crate) fn open(prefix: &str, node: &str) -> anyhow::Result<Ports> {
+    /// `chassis_over_can`: also take the chassis-state topic's writer.
+    pub(crate) fn open(prefix: &str, node: &str, chassis_over_can: bool) -> anyhow::Result<Ports> {
         let bus = Bus::with_node_name(prefix, node)?;
         Ok(Ports {
             cmd: bus.writer::<DriverCommand>()?,
             epas: bus.reader::<EpasStatePayload>()?,
             status: bus.reader::<PlantStatusPayload>()?,
             chassis: bus.reader::<ChassisStatePayload>()?,
+            rack_load: bus.writer::<RackLoadPayload>()?,
+            chassis_writer: if chassis_over_can {
+                Some(bus.writer::<ChassisStatePayload>()?)
+            } else {
+                None
+            },
             _bus: bus,
         })
     }
@@ -65,6 +76,8 @@ pub(crate) struct Parts {
     pub sync: Option<Arc<TickSync>>,
     pub lock: Option<PhaseLock>,
     pub sync_report: SyncReport,
+    /// `runtime.chassis = "can"`: EPAS steps per chassis step.
+    pub chassis_ratio: Option<u64>,
 }
 
 pub(crate) struct LinkSummary {
@@ -80,6 +93,7 @@ pub(crate) struct LinkSummary {
     pub replayed: u64,
     pub allocations: u64,
     pub sync: SyncReport,
+    pub chassis: Option<CanChassisStats>,
 }
 
 pub(crate) struct Link {
@@ -109,12 +123,17 @@ pub(crate) struct Link {
     ticks_coalesced: u64,
     replayed: u64,
     clock: MonotonicClock,
+    can_chassis: Option<CanChassis>,
 }
 
 impl Link {
-    pub(crate) fn new(p: Parts, ports: Ports) -> Link {
+    pub(crate) fn new(p: Parts, mut ports: Ports) -> Link {
         let counter_sig = p.bridge.layout().driver.msg.e2e.map(|e| e.counter);
         let now = monotonic_ns();
+        let can_chassis = match (p.chassis_ratio, ports.chassis_writer.take()) {
+            (Some(n), Some(w)) => Some(CanChassis::new(n, w)),
+            _ => None,
+        };
         Link {
             p,
             ports,
@@ -142,6 +161,7 @@ impl Link {
             ticks_coalesced: 0,
             replayed: 0,
             clock: MonotonicClock,
+            can_chassis,
         }
     }
 
@@ -175,6 +195,10 @@ impl Link {
             self.play_replay(monotonic_ns());
             let now = monotonic_ns();
             self.publish_command(now);
+            // After the frames: the newest RACK_LOAD for the boundary the EPAS reads next tick.
+            if let Some(c) = &mut self.can_chassis {
+                c.update(&self.ports.epas.read(), self.p.bridge.rack_load_at(now), now);
+            }
             if now >= self.last_output_ns + 2 * self.p.period_ns {
                 self.send_outputs(now, false);
             }
@@ -215,6 +239,7 @@ impl Link {
             replayed: self.replayed,
             allocations,
             sync,
+            chassis: self.can_chassis.as_ref().map(CanChassis::stats),
         };
         self.p.latency.finish(monotonic_ns());
         summary
@@ -313,10 +338,24 @@ impl Link {
         if let Some(r) = &self.p.record {
             r.push(t, f, Direction::Rx);
         }
-        if let Some(InboundUpdate::DriverTorque { .. }) = self.p.bridge.on_frame(f, t) {
-            if let Some(c) = self.counter_sig {
-                self.alive = c.raw_bits(&f.data) as u8;
+        match self.p.bridge.on_frame(f, t) {
+            Some(InboundUpdate::DriverTorque { .. }) => {
+                if let Some(c) = self.counter_sig {
+                    self.alive = c.raw_bits(&f.data) as u8;
+                }
             }
+            Some(InboundUpdate::RackLoad { force_n }) => {
+                self.ports.rack_load.publish(RackLoadPayload {
+                    step: self.last_epas_step,
+                    seq: 0,
+                    tie_rod_force: force_n,
+                    frames: self.p.bridge.stats().rack_load_frames,
+                    rx_time_ns: t,
+                    faults: self.p.bridge.can_faults(),
+                    _pad: [0; 6],
+                });
+            }
+            _ => {}
         }
     }
 
@@ -335,11 +374,11 @@ impl Link {
             alive: self.alive,
             link_lost: u8::from(inp.link_lost),
             can_faults: inp.can_faults,
-            // Filled from VEHICLE_SPEED's friction signal once the DBC carries one.
-            road_friction_valid: 0,
+            road_friction_valid: u8::from(inp.road_friction.is_some()),
             _pad: 0,
             rx_time_ns: self.p.bridge.last_driver_rx_ns().unwrap_or(0),
-            road_friction: 1.0,
+            // ROAD_FRICTION when valid and fresh, else the configured road.
+            road_friction: inp.road_friction.unwrap_or(1.0),
         });
     }
 
@@ -414,6 +453,7 @@ impl Link {
             swa_rad: epas.swa,
             swa_rate_rad_s: epas.swa_rate,
             rack_position_m: epas.rack_position,
+            rack_velocity_mps: epas.rack_velocity,
             rack_force_n: if chassis.seq != 0 {
                 chassis.tie_rod_force
             } else {

@@ -40,7 +40,7 @@ pub mod payload;
 
 pub use payload::{
     BoundaryValue, BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload,
-    PlantStatusPayload, HISTORY,
+    PlantStatusPayload, RackLoadPayload, HISTORY,
 };
 
 use iceoryx2::node::{NodeState, NodeView};

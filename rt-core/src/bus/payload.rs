@@ -98,6 +98,30 @@ pub struct DriverCommand {
 }
 payload!(DriverCommand, "driver_command");
 
+/// The simulator's rack load (CAN RACK_LOAD, `runtime.chassis = "can"`), as the CAN link
+/// received it: written on every accepted RACK_LOAD frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("steerplant::RackLoadPayload")]
+#[repr(C)]
+pub struct RackLoadPayload {
+    /// The newest EPAS step the link had seen when the frame arrived.
+    pub step: u64,
+    /// Publication counter.
+    pub seq: u64,
+    /// Tie-rod force along the rack, N (the chassis output convention: positive opposes
+    /// positive rack motion), clamped to the DBC range.
+    pub tie_rod_force: f64,
+    /// RACK_LOAD frames accepted so far.
+    pub frames: u64,
+    /// Monotonic receive time of this frame, ns.
+    pub rx_time_ns: u64,
+    /// The bridge's fault bits at reception (`io_can::fault`, PS_CanFaults).
+    pub faults: u16,
+    /// Padding, keep zero.
+    pub _pad: [u8; 6],
+}
+payload!(RackLoadPayload, "rack_load");
+
 /// EPAS mechanics and controller output of one EPAS step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("steerplant::EpasStatePayload")]

@@ -1142,6 +1142,16 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
     if opts.role.has_epas() {
         ensure_no_live_plant(&setup.bus_prefix)?;
     }
+    // runtime.chassis = "can": the CAN link publishes the chassis state from the simulator's
+    // RACK_LOAD; no chassis loop runs here.
+    let chassis_over_can = rt.chassis_provider() == super::ChassisProvider::Can;
+    if chassis_over_can && opts.role == Role::Chassis {
+        return Err(
+            "runtime.chassis = \"can\": the simulator's vehicle model is the chassis, there is \
+             no chassis loop to run (use --role all or epas with the CAN link)"
+                .into(),
+        );
+    }
     let alloc_before = alloc::rt_allocations();
     let mut stop_flags = Vec::new();
     let mut loops: Vec<(String, StatsReceiver)> = Vec::new();
@@ -1168,7 +1178,7 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
         Some(grid) => ChassisStart::at_grid(grid),
         None => align_to_epas(&setup, opts.align_timeout)?,
     };
-    if opts.role.has_chassis() {
+    if opts.role.has_chassis() && !chassis_over_can {
         let spec = rt.chassis_loop_spec();
         stop_flags.push(spec.stop.clone());
         let (h, rx, c) = spawn_chassis(&setup, spec, start).map_err(io)?;
