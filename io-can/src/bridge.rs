@@ -235,6 +235,8 @@ pub struct PlantOutputs {
     pub rack_force_n: f64,
     /// Rack velocity, m/s (positive = towards a left turn).
     pub rack_velocity_mps: f64,
+    /// The chassis step (macro-step boundary) of the state (sent modulo its field).
+    pub macro_step: u64,
     /// Plant mode (PS_Mode: 0 INIT, 1 RUN, 2 DEGRADED, 3 FAULT, 4 REPLAY).
     pub mode: u8,
     /// Plant fault bits (PS_PlantFaults).
@@ -850,6 +852,9 @@ impl Bridge {
                 self.put(&r.force, &mut f.data, o.rack_force_n);
                 if let Some(v) = &r.velocity {
                     self.put(v, &mut f.data, o.rack_velocity_mps);
+                }
+                if let Some(m) = &r.macro_step {
+                    Self::raw(m, &mut f.data, o.macro_step);
                 }
                 out[n] = self.seal(&r.msg, OUT_RACK, f);
                 self.sent(OUT_RACK, now_ns);

@@ -153,6 +153,8 @@ pub struct RackLayout {
     pub force: Scaled,
     /// RS_Velocity, m/s (optional: a DBC from before it was added has none).
     pub velocity: Option<Scaled>,
+    /// RS_MacroStep, the chassis step modulo its field (optional, as RS_Velocity).
+    pub macro_step: Option<SignalDesc>,
 }
 
 /// PLANT_STATUS (raw-coded fields).
@@ -304,6 +306,7 @@ impl Layout {
                     Some(_) => Some(c.scaled("RS_Velocity", Dimension::Speed)?),
                     None => None,
                 },
+                macro_step: c.m.signal("RS_MacroStep").copied(),
             }),
             None => None,
         };

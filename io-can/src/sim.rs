@@ -165,6 +165,8 @@ pub enum PlantMessage {
         force_n: f64,
         /// m/s (0 when the DBC's RACK_STATE has no RS_Velocity).
         velocity_mps: f64,
+        /// RS_MacroStep (the plant's chassis step modulo 16), when the DBC has it.
+        macro_step: Option<u8>,
     },
     /// PLANT_STATUS.
     PlantStatus {
@@ -249,6 +251,7 @@ impl PlantDecoder {
                     position_m: val(&r.position),
                     force_n: val(&r.force),
                     velocity_mps: r.velocity.as_ref().map_or(0.0, val),
+                    macro_step: r.macro_step.as_ref().map(|m| raw(m) as u8),
                 },
             )
         } else if let Some(s) = l.status.filter(|s| s.msg.matches(f)) {

@@ -241,6 +241,7 @@ fn outputs_at_their_rates_with_counters_and_crcs() {
         swa_rate_rad_s: -1.0,
         rack_position_m: 0.012,
         rack_force_n: -4321.0,
+        rack_velocity_mps: -0.0345,
         mode: 1,
         plant_faults: 0x0102,
         overruns: 70_000,
@@ -268,9 +269,12 @@ fn outputs_at_their_rates_with_counters_and_crcs() {
                 PlantMessage::RackState {
                     position_m,
                     force_n,
+                    velocity_mps,
                 } => {
                     assert!((position_m - 0.012).abs() <= 2.5e-6);
                     assert_eq!(force_n, -4321.0);
+                    // 0.1 mm/s per bit.
+                    assert!((velocity_mps + 0.0345).abs() <= 0.5e-4, "{velocity_mps}");
                     1
                 }
                 PlantMessage::PlantStatus {
@@ -327,7 +331,8 @@ fn nan_and_out_of_range_outputs_are_clamped_and_flagged() {
         d[1],
         PlantMessage::RackState {
             position_m: 0.0,
-            force_n: 20_000.0
+            force_n: 20_000.0,
+            velocity_mps: 0.0
         }
     );
     match d[2] {
@@ -353,6 +358,10 @@ fn a_small_output_buffer_keeps_frames_due() {
     // Each call sends the highest-priority due frame; STEERING_STATE is due again only after
     // half a period.
     assert_eq!(ids, vec![0x200, 0x210, 0x220, 0x221]);
+    assert_eq!(
+        b.inbound_ids().map(|i| i.map(|(id, _)| id)),
+        [Some(0x100), Some(0x110), Some(0x120), Some(0x128), Some(0x130)]
+    );
 }
 
 #[test]
@@ -361,9 +370,11 @@ fn bus_load_is_reported_and_limited() {
     let b = Bridge::new(&db, &BridgeConfig::default()).unwrap();
     let l = b.bus_load();
     assert_eq!(l.bitrate, 1_000_000);
-    // 1 kHz DRIVER_TORQUE (4 bytes: 95 bits), STEERING_STATE and RACK_STATE (6 bytes: 115
-    // bits), 100 Hz ADAS/SPEED (95) and PLANT_STATUS (135), 10 Hz PLANT_DIAG (135).
-    let want = (95.0 + 115.0 + 115.0) / 1e3 + (95.0 + 95.0 + 135.0) / 1e4 + 135.0 / 1e5;
+    // 1 kHz DRIVER_TORQUE (4 bytes: 95 bits), STEERING_STATE (6 bytes: 115 bits) and
+    // RACK_STATE (8 bytes: 135 bits), 100 Hz ADAS/SPEED/RACK_LOAD/ROAD_FRICTION (95) and
+    // PLANT_STATUS (135), 10 Hz PLANT_DIAG (135).
+    let want =
+        (95.0 + 115.0 + 135.0) / 1e3 + (4.0 * 95.0 + 135.0) / 1e4 + 135.0 / 1e5;
     assert!((l.total - want).abs() < 1e-9, "{} vs {want}", l.total);
 
     assert_eq!(worst_case_frame_bits(8, false), 135);

@@ -22,8 +22,10 @@ fn default_dbc_has_the_documented_set() {
             ("DRIVER_TORQUE", 0x100, 4, Some(1.0)),
             ("ADAS_REQUEST", 0x110, 4, Some(10.0)),
             ("VEHICLE_SPEED", 0x120, 4, Some(10.0)),
+            ("RACK_LOAD", 0x128, 4, Some(10.0)),
+            ("ROAD_FRICTION", 0x130, 4, Some(10.0)),
             ("STEERING_STATE", 0x200, 6, Some(1.0)),
-            ("RACK_STATE", 0x210, 6, Some(1.0)),
+            ("RACK_STATE", 0x210, 8, Some(1.0)),
             ("PLANT_STATUS", 0x220, 8, Some(10.0)),
             ("PLANT_DIAG", 0x221, 8, Some(100.0)),
         ]

@@ -3,10 +3,13 @@
 //! simulator side: it sits here, with the command line, and the link knows nothing of it.
 
 pub mod emulator;
+pub mod vehicle;
 
 pub use emulator::{
     DriveConfig, DriveEmulator, DriveSummary, DriveThread, FaultHandle, PlantView, TorqueSource,
+    TraceSample,
 };
+pub use vehicle::{FrictionProfile, VehicleModel, VehicleStats};
 pub use io_can::link::{
     bridge_config, load_dbc, mode, tick_sync_for, CanLink, CanLinkReport, CanOptions, LinkLive,
     RecordSink, Recorder, LOOPBACK,
@@ -14,7 +17,7 @@ pub use io_can::link::{
 
 use anyhow::Result;
 use rt_core::config::PlantConfig;
-use rt_core::runtime::{RtSpec, TickSync};
+use rt_core::runtime::{ChassisProvider, RtSpec, TickSync};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -71,8 +74,9 @@ pub fn simulator_spec(config: &PlantConfig) -> RtSpec {
 }
 
 /// Starts the CAN link for `steerplant run`: `options.iface` `loopback` (with a
-/// [`DriveEmulator`] running the `sine` scenario on the other end, repeated) or a SocketCAN
-/// interface, and/or `options.replay`. `sync`: the EPAS's tick event when the EPAS runs in
+/// [`DriveEmulator`] running the `sine` scenario on the other end, repeated; in vehicle-model
+/// mode, with the config's chassis and coupling, when `runtime.chassis = "can"`) or a
+/// SocketCAN interface, and/or `options.replay`. `sync`: the EPAS's tick event when the EPAS runs in
 /// this process. Stops when `stop` is set (or at `join`).
 pub fn start(
     config: &PlantConfig,
@@ -87,6 +91,13 @@ pub fn start(
             io_can::link::start_loopback(config, bus_prefix, options, sync, stop)?;
         let mut cfg = DriveConfig::new(TorqueSource::resolve("sine")?);
         cfg.repeat = true;
+        if config.runtime.chassis_provider() == ChassisProvider::Can {
+            cfg.vehicle = Some(VehicleModel::new(
+                config,
+                config.runtime.coupling(),
+                cfg.torque_period.as_secs_f64(),
+            ));
+        }
         let sim = DriveEmulator::new(&db, sim_end, cfg, LOOPBACK)?
             .spawn_on(simulator_spec(config), Arc::new(AtomicBool::new(false)))?;
         return Ok(PlantCan {

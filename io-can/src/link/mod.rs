@@ -559,9 +559,8 @@ pub fn start_with(
         ..SyncReport::default()
     };
 
-    let chassis_ratio = (rt.chassis_provider() == ChassisProvider::Can)
-        .then(|| rt.chassis_ratio().max(1));
-    let chassis_over_can = chassis_ratio.is_some();
+    let chassis_ratio = rt.chassis_ratio().max(1);
+    let chassis_over_can = rt.chassis_provider() == ChassisProvider::Can;
     let live = Arc::new(LinkLive::default());
     let (latency, latency_writer) =
         latency::start(crate::monotonic_ns()).context("starting the CAN latency writer")?;
@@ -581,6 +580,7 @@ pub fn start_with(
         lock,
         sync_report,
         chassis_ratio,
+        chassis_over_can,
     };
     let stop2 = stop.clone();
     // Ports are built at normal priority: a second plant on the same prefix is refused before

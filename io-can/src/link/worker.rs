@@ -76,8 +76,10 @@ pub(crate) struct Parts {
     pub sync: Option<Arc<TickSync>>,
     pub lock: Option<PhaseLock>,
     pub sync_report: SyncReport,
-    /// `runtime.chassis = "can"`: EPAS steps per chassis step.
-    pub chassis_ratio: Option<u64>,
+    /// EPAS steps per chassis step (`runtime.chassis_ratio()`, at least 1).
+    pub chassis_ratio: u64,
+    /// `runtime.chassis = "can"`: the link publishes the chassis state.
+    pub chassis_over_can: bool,
 }
 
 pub(crate) struct LinkSummary {
@@ -130,8 +132,8 @@ impl Link {
     pub(crate) fn new(p: Parts, mut ports: Ports) -> Link {
         let counter_sig = p.bridge.layout().driver.msg.e2e.map(|e| e.counter);
         let now = monotonic_ns();
-        let can_chassis = match (p.chassis_ratio, ports.chassis_writer.take()) {
-            (Some(n), Some(w)) => Some(CanChassis::new(n, w)),
+        let can_chassis = match ports.chassis_writer.take() {
+            Some(w) if p.chassis_over_can => Some(CanChassis::new(p.chassis_ratio, w)),
             _ => None,
         };
         Link {
@@ -454,6 +456,7 @@ impl Link {
             swa_rate_rad_s: epas.swa_rate,
             rack_position_m: epas.rack_position,
             rack_velocity_mps: epas.rack_velocity,
+            macro_step: epas.boundary_step / self.p.chassis_ratio.max(1),
             rack_force_n: if chassis.seq != 0 {
                 chassis.tie_rod_force
             } else {

@@ -4,10 +4,16 @@
 //! receives the plant's frames and keeps a [`PlantView`] of them. What `steerplant drive`
 //! runs over SocketCAN, and what tests and the soak helper run over the loopback.
 //!
+//! In vehicle-model mode ([`DriveConfig::vehicle`], the plant with `runtime.chassis = "can"`)
+//! it also runs the simulator's vehicle model ([`VehicleModel`]) and sends RACK_LOAD; with a
+//! [`FrictionProfile`] it sends ROAD_FRICTION every 10 ms.
+//!
 //! Fault injection from another thread goes through a [`FaultHandle`]: cut the torque stream
 //! for a while, corrupt CRCs, jump the alive counter, send a wrong DLC, a burst of unknown
-//! ids, or an out-of-range torque.
+//! ids, or an out-of-range torque; on the rack-load stream: pause it, corrupt CRCs, jump its
+//! counter, send out-of-range forces.
 
+use super::vehicle::{FrictionProfile, VehicleModel, VehicleStats};
 use anyhow::{bail, Context, Result};
 use io_can::candump::Direction;
 use io_can::link::RecordSink;
@@ -172,6 +178,32 @@ pub struct DriveConfig {
     pub cut: Option<(Duration, Duration)>,
     /// Call the status callback this often.
     pub status_every: Duration,
+    /// Vehicle-model mode: the simulator's own chassis, RACK_LOAD sent (plant with
+    /// `runtime.chassis = "can"`).
+    pub vehicle: Option<VehicleModel>,
+    /// Longest time without a RACK_LOAD in vehicle-model mode: the last force is sent again
+    /// (a simulator sends at its rate even while the plant's frames pause).
+    pub rack_load_keepalive: Duration,
+    /// ROAD_FRICTION to send (every `slow_period`), in the source's time.
+    pub friction: Option<FrictionProfile>,
+    /// Hold the source at its start (zero torque) until PLANT_STATUS reports a running plant:
+    /// runs that start at different times then see the same inputs from the plant's start.
+    pub start_with_plant: bool,
+    /// Record a [`TraceSample`] every tick once the source runs.
+    pub trace: bool,
+}
+
+/// One tick of a traced drive: what the simulator saw.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TraceSample {
+    /// Source time, s.
+    pub t_s: f64,
+    /// SS_SWA, rad.
+    pub swa_rad: f64,
+    /// RS_Force, N.
+    pub rack_force_n: f64,
+    /// RS_Position, m.
+    pub rack_position_m: f64,
 }
 
 impl DriveConfig {
@@ -186,6 +218,11 @@ impl DriveConfig {
             slow_period: Duration::from_millis(10),
             cut: None,
             status_every: Duration::from_millis(500),
+            vehicle: None,
+            rack_load_keepalive: Duration::from_millis(10),
+            friction: None,
+            start_with_plant: false,
+            trace: false,
         }
     }
 }
@@ -206,6 +243,15 @@ struct FaultState {
     injected_unknown: AtomicU64,
     injected_range: AtomicU64,
     cuts: AtomicU64,
+    rl_pause_until_ns: AtomicU64,
+    rl_crc: AtomicU32,
+    rl_skip: AtomicU32,
+    rl_range: AtomicU32,
+    rl_range_raw: AtomicI64,
+    injected_rl_crc: AtomicU64,
+    injected_rl_skip: AtomicU64,
+    injected_rl_range: AtomicU64,
+    rl_pauses: AtomicU64,
 }
 
 /// Fault-injection hooks of a running [`DriveEmulator`] (`Send`, `Clone`). Each hook takes
@@ -228,6 +274,14 @@ pub struct Injected {
     pub range: u64,
     /// Torque cuts.
     pub cuts: u64,
+    /// RACK_LOAD frames sent with a corrupted CRC.
+    pub rack_load_crc: u64,
+    /// RACK_LOAD counter jumps.
+    pub rack_load_counter_jumps: u64,
+    /// Out-of-range RACK_LOAD frames.
+    pub rack_load_range: u64,
+    /// RACK_LOAD pauses.
+    pub rack_load_pauses: u64,
 }
 
 impl FaultHandle {
@@ -270,6 +324,31 @@ impl FaultHandle {
         self.0.range_raw.store(raw, Ordering::Relaxed);
         self.0.range.fetch_add(n, Ordering::Relaxed);
     }
+    /// Stops sending RACK_LOAD for `d` from now (vehicle-model mode; the model keeps
+    /// stepping). Longer than the plant's rack-load timeout: a stale chassis.
+    pub fn pause_rack_load(&self, d: Duration) {
+        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
+        self.0.rl_pause_until_ns.store(until, Ordering::Relaxed);
+        self.0.rl_pauses.fetch_add(1, Ordering::Relaxed);
+    }
+    /// True while the rack-load stream is paused.
+    pub fn rack_load_paused(&self) -> bool {
+        self.0.rl_pause_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+    }
+    /// The next `n` RACK_LOAD frames go out with a broken CRC (the plant drops them).
+    pub fn corrupt_rack_load_crc(&self, n: u32) {
+        self.0.rl_crc.fetch_add(n, Ordering::Relaxed);
+    }
+    /// Skips `k` RACK_LOAD alive-counter values once (a jump of k + 1).
+    pub fn jump_rack_load_counter(&self, k: u8) {
+        self.0.rl_skip.store(u32::from(k), Ordering::Relaxed);
+    }
+    /// The next `n` RACK_LOAD frames carry the raw force `raw` (0.5 N/bit in the default DBC;
+    /// 32767 = 16.4 kN, outside the +-16 kN range: clamped and counted).
+    pub fn out_of_range_rack_load(&self, n: u32, raw: i64) {
+        self.0.rl_range_raw.store(raw, Ordering::Relaxed);
+        self.0.rl_range.fetch_add(n, Ordering::Relaxed);
+    }
     /// What was injected so far.
     pub fn injected(&self) -> Injected {
         let s = &self.0;
@@ -280,6 +359,10 @@ impl FaultHandle {
             unknown: s.injected_unknown.load(Ordering::Relaxed),
             range: s.injected_range.load(Ordering::Relaxed),
             cuts: s.cuts.load(Ordering::Relaxed),
+            rack_load_crc: s.injected_rl_crc.load(Ordering::Relaxed),
+            rack_load_counter_jumps: s.injected_rl_skip.load(Ordering::Relaxed),
+            rack_load_range: s.injected_rl_range.load(Ordering::Relaxed),
+            rack_load_pauses: s.rl_pauses.load(Ordering::Relaxed),
         }
     }
 
@@ -304,6 +387,8 @@ pub struct PlantView {
     pub rack_position_m: f64,
     /// RS_Force, N.
     pub rack_force_n: f64,
+    /// RS_Velocity, m/s.
+    pub rack_velocity_mps: f64,
     /// PS_Mode.
     pub mode: u8,
     /// PS_CanFaults of the newest PLANT_STATUS.
@@ -386,10 +471,13 @@ impl PlantView {
             PlantMessage::RackState {
                 position_m,
                 force_n,
+                velocity_mps,
+                ..
             } => {
                 self.frames[1] += 1;
                 self.rack_position_m = position_m;
                 self.rack_force_n = force_n;
+                self.rack_velocity_mps = velocity_mps;
             }
             PlantMessage::PlantStatus {
                 mode,
@@ -437,6 +525,21 @@ impl PlantView {
     }
 }
 
+/// Hands a RACK_STATE frame (good CRC) to the vehicle model.
+fn feed_vehicle(vm: &mut VehicleModel, dec: &PlantDecoder, f: &Frame) {
+    if let Some(d) = dec.decode(f).filter(|d| d.crc_ok) {
+        if let PlantMessage::RackState {
+            position_m,
+            velocity_mps,
+            macro_step,
+            ..
+        } = d.msg
+        {
+            vm.on_rack_state(position_m, velocity_mps, macro_step);
+        }
+    }
+}
+
 /// What a drive did.
 #[derive(Clone, Debug, Default)]
 pub struct DriveSummary {
@@ -458,6 +561,17 @@ pub struct DriveSummary {
     pub view: PlantView,
     /// Seconds run.
     pub duration_s: f64,
+    /// RACK_LOAD frames sent.
+    pub sent_rack_load: u64,
+    /// ROAD_FRICTION frames sent.
+    pub sent_friction: u64,
+    /// The vehicle model, in vehicle-model mode.
+    pub vehicle: Option<VehicleStats>,
+    /// Source time of the first tick the source ran (after the plant started, with
+    /// `start_with_plant`), s from the emulator's start.
+    pub source_started_s: Option<f64>,
+    /// Every tick once the source ran (with `trace`).
+    pub trace: Vec<TraceSample>,
 }
 
 impl DriveSummary {
@@ -615,6 +729,16 @@ impl<T: Transport> DriveEmulator<T> {
         let mut was_cut = false;
         let mut n: u64 = 0;
         let mut last_t = 0.0;
+        let mut vehicle = self.cfg.vehicle.take();
+        let keepalive_ns = self.cfg.rack_load_keepalive.as_nanos() as u64;
+        let mut last_rack_load_ns = 0u64;
+        // The source's own clock (it waits for the plant with `start_with_plant`).
+        let mut src_t0: Option<u64> = None;
+        if self.cfg.trace {
+            if let Some(d) = duration_ns {
+                summary.trace.reserve((d / period) as usize + 16);
+            }
+        }
         while !stop.load(Ordering::Acquire)
             && !self
                 .extra_stop
@@ -625,15 +749,30 @@ impl<T: Transport> DriveEmulator<T> {
             summary.skipped += tick.skipped;
             let t0 = *t0.get_or_insert(tick.scheduled_ns);
             let t_ns = tick.scheduled_ns - t0;
-            if duration_ns.is_some_and(|d| t_ns > d) {
+            let plant_running = view.frames[2] > 0
+                && (view.mode == crate::can_link::mode::RUN
+                    || view.mode == crate::can_link::mode::DEGRADED);
+            if src_t0.is_none() && (!self.cfg.start_with_plant || plant_running) {
+                src_t0 = Some(tick.scheduled_ns);
+                summary.source_started_s = Some(t_ns as f64 * 1e-9);
+            }
+            let src_ns = src_t0.map(|s0| tick.scheduled_ns - s0);
+            // The duration counts in the source's time when it waits for the plant.
+            let elapsed = if self.cfg.start_with_plant {
+                src_ns.unwrap_or(0)
+            } else {
+                t_ns
+            };
+            if duration_ns.is_some_and(|d| elapsed > d) {
                 break;
             }
             let t = t_ns as f64 * 1e-9;
             last_t = t;
+            let t_src = src_ns.unwrap_or(0) as f64 * 1e-9;
             let ts = if self.cfg.repeat && src_len > 0.0 {
-                t % src_len
+                t_src % src_len
             } else {
-                t
+                t_src
             };
             // Plant frames.
             loop {
@@ -643,6 +782,9 @@ impl<T: Transport> DriveEmulator<T> {
                             r.push(rx.timestamp_ns, &rx.frame, Direction::Rx);
                         }
                         view.on_frame(&self.dec, &rx.frame, rx.timestamp_ns);
+                        if let Some(vm) = vehicle.as_mut() {
+                            feed_vehicle(vm, &self.dec, &rx.frame);
+                        }
                     }
                     Ok(None) => break,
                     Err(_) => {
@@ -688,7 +830,25 @@ impl<T: Transport> DriveEmulator<T> {
                     }
                 }
             }
+            if let Some(vm) = vehicle.as_mut() {
+                let stepped = vm.tick(s.speed_mps.unwrap_or(0.0)).is_some();
+                let now = monotonic_ns();
+                let due = stepped || now >= last_rack_load_ns.saturating_add(keepalive_ns);
+                if due && !self.faults.rack_load_paused() {
+                    if let Some(f) = self.rack_load_frame(vm.force()) {
+                        summary.sent_rack_load += 1;
+                        last_rack_load_ns = now;
+                        self.send(&f, &mut summary);
+                    }
+                }
+            }
             if n.is_multiple_of(slow) {
+                if let Some(p) = &self.cfg.friction {
+                    if let Some(f) = self.enc.road_friction(Some(p.at(ts))) {
+                        summary.sent_friction += 1;
+                        self.send(&f, &mut summary);
+                    }
+                }
                 if self.cfg.send_speed {
                     if let Some(v) = s.speed_mps {
                         if let Some(f) = self.enc.vehicle_speed(Some(v)) {
@@ -707,6 +867,14 @@ impl<T: Transport> DriveEmulator<T> {
             if let Ok(mut v) = self.view.lock() {
                 *v = view;
             }
+            if self.cfg.trace && src_ns.is_some() && duration_ns.is_some() {
+                summary.trace.push(TraceSample {
+                    t_s: t_src,
+                    swa_rad: view.swa_rad,
+                    rack_force_n: view.rack_force_n,
+                    rack_position_m: view.rack_position_m,
+                });
+            }
             if n.is_multiple_of(status_every) && n > 0 {
                 on_status(t, &view);
             }
@@ -716,7 +884,31 @@ impl<T: Transport> DriveEmulator<T> {
         summary.duration_s = last_t;
         summary.injected = self.faults.injected();
         summary.view = view;
+        summary.vehicle = vehicle.as_ref().map(VehicleModel::stats);
+        self.cfg.vehicle = vehicle;
         Ok(summary)
+    }
+
+    /// RACK_LOAD with `force_n`, with the rack-load faults due applied.
+    fn rack_load_frame(&mut self, force_n: f64) -> Option<Frame> {
+        let st = self.faults.0.clone();
+        let k = st.rl_skip.swap(0, Ordering::Relaxed);
+        if k > 0 {
+            self.enc.skip_rack_load_counter(k.min(255) as u8);
+            st.injected_rl_skip.fetch_add(1, Ordering::Relaxed);
+        }
+        let mut f = if FaultHandle::take(&st.rl_range) {
+            st.injected_rl_range.fetch_add(1, Ordering::Relaxed);
+            self.enc
+                .rack_load_raw(i128::from(st.rl_range_raw.load(Ordering::Relaxed)))?
+        } else {
+            self.enc.rack_load(force_n)?
+        };
+        if FaultHandle::take(&st.rl_crc) {
+            self.enc.corrupt_crc(&mut f);
+            st.injected_rl_crc.fetch_add(1, Ordering::Relaxed);
+        }
+        Some(f)
     }
 
     fn torque_frame(&mut self, torque_nm: f64) -> Frame {
