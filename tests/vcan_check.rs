@@ -246,6 +246,8 @@ fn candump(c: &Ctx) -> Result<String, String> {
         swa_rate_rad_s: 0.5,
         rack_position_m: 0.01,
         rack_force_n: 1234.0,
+        rack_velocity_mps: 0.05,
+        macro_step: 3,
         mode: 1,
         plant_faults: 0,
         overruns: 3,
@@ -288,6 +290,17 @@ fn candump(c: &Ctx) -> Result<String, String> {
         if let PlantMessage::SteeringState { swa_rad, .. } = d.msg {
             if (swa_rad - 0.25).abs() > 0.05f64.to_radians() {
                 return Err(format!("SWA {swa_rad} in {line}"));
+            }
+        }
+        // RACK_STATE's 8 bytes (RS_Velocity, RS_MacroStep) through the kernel and candump.
+        if let PlantMessage::RackState {
+            velocity_mps,
+            macro_step,
+            ..
+        } = d.msg
+        {
+            if r.frame.dlc != 8 || (velocity_mps - 0.05).abs() > 1e-4 || macro_step != Some(3) {
+                return Err(format!("RACK_STATE {:?} in {line}", d.msg));
             }
         }
         ids.push(r.frame.id);

@@ -242,6 +242,7 @@ fn outputs_at_their_rates_with_counters_and_crcs() {
         rack_position_m: 0.012,
         rack_force_n: -4321.0,
         rack_velocity_mps: -0.0345,
+        macro_step: 37,
         mode: 1,
         plant_faults: 0x0102,
         overruns: 70_000,
@@ -270,7 +271,10 @@ fn outputs_at_their_rates_with_counters_and_crcs() {
                     position_m,
                     force_n,
                     velocity_mps,
+                    macro_step,
                 } => {
+                    // Modulo its 4 bits.
+                    assert_eq!(macro_step, Some(37 % 16));
                     assert!((position_m - 0.012).abs() <= 2.5e-6);
                     assert_eq!(force_n, -4321.0);
                     // 0.1 mm/s per bit.
@@ -332,7 +336,8 @@ fn nan_and_out_of_range_outputs_are_clamped_and_flagged() {
         PlantMessage::RackState {
             position_m: 0.0,
             force_n: 20_000.0,
-            velocity_mps: 0.0
+            velocity_mps: 0.0,
+            macro_step: Some(0)
         }
     );
     match d[2] {

@@ -155,6 +155,7 @@ fn old_dbc() -> String {
         }
         let dropped = skip
             || l.contains("RS_Velocity")
+            || l.contains("RS_MacroStep")
             || l.contains(" 296 ")
             || l.contains(" 304 ")
             || l.contains(" 296;")

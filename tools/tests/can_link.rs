@@ -198,6 +198,7 @@ fn view_on(view: &mut PlantView, dec: &PlantDecoder, f: &Frame) {
             PlantMessage::RackState {
                 position_m,
                 force_n,
+                ..
             } => {
                 view.frames[1] += 1;
                 view.rack_position_m = position_m;
