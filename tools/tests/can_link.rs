@@ -635,3 +635,263 @@ fn can_section_sets_the_link_timeout_and_refuses_an_overloaded_bus() {
         .expect("an unknown message must be refused");
     assert!(format!("{e:#}").contains("NO_SUCH_MSG"), "{e:#}");
 }
+
+/// One run of the real plant (both loops or, with `runtime.chassis = "can"`, the EPAS alone
+/// with the link as its chassis) over the loopback, driven by the emulator with the sine from
+/// the plant's start (`start_with_plant`), 5 s of source time traced.
+struct PlantLoopbackRun {
+    sim: steerplant::can_link::DriveSummary,
+    link: io_can::link::CanLinkReport,
+    plant: rt_core::runtime::plant::PlantRunReport,
+}
+
+fn plant_over_loopback(
+    chassis: &str,
+    name: &str,
+    inject: impl FnOnce(&steerplant::can_link::DriveThread) + Send,
+) -> PlantLoopbackRun {
+    use rt_core::runtime::plant::{run_plant, DriverMode, PlantRunOptions, PlantSetup};
+    let p = prefix(name);
+    let mut cfg = config();
+    cfg.runtime.chassis = chassis.into();
+    let mut setup = PlantSetup::new(cfg.clone(), rt_core::scenario::Scenario::resolve("sine").unwrap());
+    setup.driver = DriverMode::Bus;
+    setup.bus_prefix = p.clone();
+    setup.tick_sync = Some(can_link::tick_sync_for(&cfg).unwrap());
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, sim_end) = start_loopback(
+        &cfg,
+        &p,
+        &CanOptions::default(),
+        setup.tick_sync.clone(),
+        stop.clone(),
+    )
+    .unwrap();
+    let mut dcfg = DriveConfig::new(TorqueSource::resolve("sine").unwrap());
+    dcfg.duration = Some(Duration::from_secs(5));
+    dcfg.start_with_plant = true;
+    dcfg.trace = true;
+    if chassis == "can" {
+        dcfg.vehicle = Some(can_link::VehicleModel::new(&cfg, setup.coupling, 1e-3));
+    }
+    let drive = DriveEmulator::new(&db(), sim_end, dcfg, "loopback")
+        .unwrap()
+        .spawn_on(can_link::simulator_spec(&cfg), stop.clone())
+        .unwrap();
+    let plant = std::thread::scope(|s| {
+        let d = &drive;
+        s.spawn(move || inject(d));
+        // The plant starts ~250 ms after its set-up; the source then runs 5 s, and the plant
+        // stops with it (without its simulator it would only go stale).
+        let mut opts = PlantRunOptions::new(setup, Duration::from_secs(8));
+        let plant_stop = opts.stop.clone();
+        s.spawn(move || {
+            while !d.is_finished() {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            plant_stop.store(true, Ordering::Release);
+        });
+        run_plant(opts).unwrap()
+    });
+    let sim = drive.join().unwrap();
+    stop.store(true, Ordering::Release);
+    let link = link.join().unwrap();
+    PlantLoopbackRun { sim, link, plant }
+}
+
+fn signal(run: &PlantLoopbackRun, pick: fn(&can_link::TraceSample) -> f64) -> Vec<f64> {
+    run.sim.trace.iter().map(pick).collect()
+}
+
+#[test]
+fn chassis_over_can_reproduces_the_native_run() {
+    let native = plant_over_loopback("native", "native", |_| {});
+    let can = plant_over_loopback("can", "cansim", |_| {});
+    for (name, r) in [("native", &native), ("can", &can)] {
+        eprintln!("{name}: {}\n{}", r.sim.text(), r.link.table());
+        assert!(
+            r.sim.trace.len() > 4900,
+            "{name}: {} traced ticks",
+            r.sim.trace.len()
+        );
+        let e = r.plant.epas_plant.unwrap();
+        assert_eq!(e.stale_fault_raised, 0, "{name}: {e:?}");
+        if rt_core::runtime::alloc::is_installed() {
+            assert_eq!(r.link.allocations, 0, "{name}: link thread allocations");
+            assert_eq!(r.plant.rt_allocations, 0, "{name}: RT allocations");
+        }
+    }
+    // No chassis loop with runtime.chassis = can: the link published every chassis step.
+    assert!(can.plant.chassis.is_none() && native.plant.chassis.is_some());
+    let c = can.link.chassis.expect("the link's chassis figures");
+    let boundaries = can.plant.epas_plant.unwrap().boundaries;
+    assert!(
+        c.steps_published + 3 >= boundaries,
+        "{c:?} for {boundaries} boundaries"
+    );
+    let v = can.sim.vehicle.unwrap();
+    assert!(v.steps + 3 >= boundaries, "{v:?}");
+    assert!(can.link.bridge.rack_load_frames >= v.steps, "{:?}", can.link.bridge);
+    assert_eq!(can.link.bridge.crc_errors, 0);
+    // Each RACK_LOAD is used at the boundary after the one it was computed from: a macro
+    // step (10 ms) old, plus the link's wake-up (measured mean 9.1-9.3 ms); never stale.
+    assert!(c.mean_age_ms < 10.5 && c.max_age_ms <= 30.0, "{c:?}");
+
+    if let Ok(dir) = std::env::var("STEERPLANT_TRACE_DIR") {
+        for (name, r) in [("native", &native), ("can", &can)] {
+            let text: String = r
+                .sim
+                .trace
+                .iter()
+                .map(|s| format!("{},{},{},{}\n", s.t_s, s.swa_rad, s.rack_force_n, s.rack_position_m))
+                .collect();
+            std::fs::write(format!("{dir}/{name}.csv"), text).unwrap();
+        }
+    }
+    let nrmse = rt_core::cosim::metrics::nrmse;
+    // Two real-time runs: the source starts at the first PLANT_STATUS in RUN, and their
+    // tick-to-frame timing differs by a few ticks (measured best shift -2 to 3 ms). Compare
+    // as traced and at the best shift of up to 4 ms.
+    let best = |a: &[f64], b: &[f64], shifts: std::ops::RangeInclusive<i64>| {
+        shifts
+            .map(|k| {
+                let (x, y) = if k >= 0 {
+                    (&a[k as usize..], b)
+                } else {
+                    (a, &b[(-k) as usize..])
+                };
+                (k, nrmse(x, y))
+            })
+            .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b })
+    };
+    let (can_swa, native_swa) = (signal(&can, |s| s.swa_rad), signal(&native, |s| s.swa_rad));
+    let swa = nrmse(&can_swa, &native_swa);
+    let (swa_shift, swa_aligned) = best(&can_swa, &native_swa, -4..=4);
+    let (can_force, native_force) = (
+        signal(&can, |s| s.rack_force_n),
+        signal(&native, |s| s.rack_force_n),
+    );
+    let force = nrmse(&can_force, &native_force);
+    // RS_Force echoes the newest chassis state: the built-in chassis publishes step m + 1 at
+    // its tick m (a macro step before the EPAS uses it), the link at boundary m + 1 where the
+    // EPAS uses it. The same forces, shifted: compare them aligned too.
+    let (shift, force_aligned) = best(&can_force, &native_force, 0..=16);
+    let swa_amp = signal(&native, |s| s.swa_rad)
+        .iter()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    let pos = nrmse(
+        &signal(&can, |s| s.rack_position_m),
+        &signal(&native, |s| s.rack_position_m),
+    );
+    eprintln!(
+        "chassis over CAN vs native, both over the loopback, sine 5 s: NRMSE SWA {swa:.5} \
+         ({swa_aligned:.5} at {swa_shift} ms), rack position {pos:.5}, rack force {force:.5} as \
+         seen on RACK_STATE, {force_aligned:.5} at {shift} ms (SWA peak {:.1} deg)",
+        swa_amp.to_degrees()
+    );
+    assert!(swa_amp.to_degrees() > 20.0, "the sine steered: {swa_amp}");
+    // Measured over 8 pairs of runs: SWA 0.0002-0.0056 as traced, 0.0009-0.0024 aligned;
+    // rack force 0.0031-0.0054 aligned (at 6-13 ms), 0.011-0.018 as traced. The coupling
+    // error of the native chassis itself (CS-3, anchored) is 1.25 % mean NRMSE (README).
+    assert!(swa < 0.012, "SWA NRMSE {swa}");
+    assert!(swa_aligned < 0.005, "SWA NRMSE {swa_aligned} at {swa_shift} ms");
+    assert!(pos < 0.012, "rack position NRMSE {pos}");
+    assert!(
+        force_aligned < 0.01,
+        "rack force NRMSE {force_aligned} at {shift} ms"
+    );
+    assert!((4..=16).contains(&shift), "force shift {shift} ms");
+    assert!(force < 0.035, "rack force NRMSE {force} as traced");
+}
+
+#[test]
+fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
+    let r = plant_over_loopback("can", "canfault", |d| {
+        let f = d.faults();
+        // Once the source runs (the plant started), then well inside its 5 s.
+        wait_for(Duration::from_secs(5), || d.view().mode.eq(&1).then_some(()))
+            .expect("the plant runs");
+        std::thread::sleep(Duration::from_millis(1000));
+        // One frame: more in a row at 100 Hz would be a gap over the 30 ms timeout.
+        f.corrupt_rack_load_crc(1);
+        std::thread::sleep(Duration::from_millis(300));
+        f.jump_rack_load_counter(4);
+        std::thread::sleep(Duration::from_millis(300));
+        f.out_of_range_rack_load(1, 32_767);
+        std::thread::sleep(Duration::from_millis(300));
+        // Longer than the 30 ms rack-load timeout and the 3 chassis steps of staleness.
+        f.pause_rack_load(Duration::from_millis(200));
+    });
+    eprintln!("{}\n{}", r.sim.text(), r.link.table());
+    let b = r.link.bridge;
+    assert_eq!(b.crc_errors, 1, "{b:?}");
+    assert_eq!(r.sim.injected.rack_load_crc, 1);
+    // The dropped frame used a counter value: the next good one jumps (1), then the 4 skipped.
+    assert_eq!(b.lost_frames, 1 + 4, "{b:?}");
+    assert_eq!(b.range_errors, 1, "{b:?}");
+    let seen = r.sim.view.can_faults_seen;
+    for bit in [
+        fault::CRC_ERROR,
+        fault::COUNTER_ERROR,
+        fault::RANGE_ERROR,
+        fault::RACK_LOAD_STALE,
+    ] {
+        assert_ne!(seen & bit, 0, "PS_CanFaults bit {bit:#x} never seen ({seen:#x})");
+    }
+    assert_eq!(
+        r.sim.view.can_faults & fault::RACK_LOAD_STALE,
+        0,
+        "cleared at the end"
+    );
+    let e = r.plant.epas_plant.unwrap();
+    assert_eq!(
+        (e.stale_fault_raised, e.stale_fault_cleared),
+        (1, 1),
+        "the pause raised the chassis staleness once and it cleared: {e:?}"
+    );
+    let c = r.link.chassis.unwrap();
+    assert!(c.boundaries_missed >= 3, "{c:?}");
+    assert_eq!(r.link.bridge.link_lost_events, 0);
+}
+
+#[test]
+fn road_friction_sent_on_can_arrives_in_the_driver_command() {
+    let p = prefix("mu");
+    let stop = Arc::new(AtomicBool::new(false));
+    let (link, sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
+    let bus = Bus::with_node_name(&p, "test").unwrap();
+    let cmd = bus.reader::<DriverCommand>().unwrap();
+    // 1.0 for 0.3 s, then an icy 0.3, then the stream stops (--duration): stale after 100 ms.
+    let mut dcfg = DriveConfig::new(constant(1.0));
+    dcfg.duration = Some(Duration::from_millis(700));
+    dcfg.friction = Some(can_link::FrictionProfile::parse("0:1,0.3:0.3").unwrap());
+    let drive = DriveEmulator::new(&db(), sim, dcfg, "loopback")
+        .unwrap()
+        .spawn(stop.clone())
+        .unwrap();
+    let first = wait_for(Duration::from_secs(2), || {
+        let c = cmd.read();
+        (c.road_friction_valid == 1).then_some(c)
+    })
+    .expect("no valid road friction on the bus");
+    assert!((first.road_friction - 1.0).abs() < 1e-9, "{first:?}");
+    let icy = wait_for(Duration::from_secs(2), || {
+        let c = cmd.read();
+        (c.road_friction_valid == 1 && (c.road_friction - 0.3).abs() < 1e-9).then_some(c)
+    });
+    assert!(icy.is_some(), "0.3 never arrived: {:?}", cmd.read());
+    let summary = drive.join().unwrap();
+    assert!(summary.sent_friction >= 60, "{}", summary.sent_friction);
+    // After the stream ends: invalid, back to the configured road.
+    let stale = wait_for(Duration::from_millis(500), || {
+        let c = cmd.read();
+        (c.road_friction_valid == 0).then_some(c)
+    })
+    .expect("road friction never went stale");
+    assert_eq!(stale.road_friction, 1.0);
+    assert_ne!(stale.can_faults & fault::FRICTION_STALE, 0, "{stale:?}");
+    stop.store(true, Ordering::Release);
+    let r = link.join().unwrap();
+    assert_eq!(r.bridge.friction_frames, summary.sent_friction);
+    assert_eq!(r.bridge.range_errors + r.bridge.crc_errors, 0);
+}
