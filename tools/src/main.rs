@@ -94,7 +94,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Soak(args) => commands::soak::run(&load_config(cli)?, args),
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
-        Command::Drive(args) => commands::drive::run(args),
+        Command::Drive(args) => commands::drive::run(&load_config(cli)?, args),
         Command::Fmu(command) => {
             if cli.config.is_some() || !cli.set.is_empty() {
                 anyhow::bail!(

@@ -585,6 +585,7 @@ impl DriveSummary {
              mode {}, can faults {:#06x} (seen {:#06x}), plant faults {:#06x}, overruns {}\n\
              received: steering {} rack {} status {} diag {} other {} bad crc {}; link-lost rises \
              {}{}; diag {:?}\n\
+             sent rack load {} road friction {}{}\n\
              injected: {:?}",
             self.source,
             self.duration_s,
@@ -616,6 +617,14 @@ impl DriveSummary {
                 .map(|d| format!(" ({:.1} ms after the cut)", d as f64 / 1e6))
                 .unwrap_or_default(),
             v.diag,
+            self.sent_rack_load,
+            self.sent_friction,
+            self.vehicle
+                .map(|m| format!(
+                    "; vehicle model: {} steps ({} plant steps missed), force {:+.0} N",
+                    m.steps, m.missed, m.force_n
+                ))
+                .unwrap_or_default(),
             self.injected,
         )
     }

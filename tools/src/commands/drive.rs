@@ -2,11 +2,19 @@
 //! integrators. Sends DRIVER_TORQUE at 1 kHz from a scenario (sine, chirp, step, a scenario
 //! TOML, or a CSV of `time_s,torque_nm[,speed_kmh]`) and VEHICLE_SPEED every 10 ms, receives
 //! the plant's frames, prints a status line periodically and a summary at the end.
+//!
+//! `--vehicle-model`: the simulator's own vehicle model for a plant run with
+//! `runtime.chassis = "can"`: the reduced chassis of the configuration (`--config`/`--set`, as
+//! the plant's) steps on each of the plant's chassis steps from RACK_STATE and sends RACK_LOAD.
+//! `--road-friction`: ROAD_FRICTION every 10 ms from a profile.
 
-use crate::can_link::{self, DriveConfig, DriveEmulator, Recorder, TorqueSource};
+use crate::can_link::{
+    self, DriveConfig, DriveEmulator, FrictionProfile, Recorder, TorqueSource, VehicleModel,
+};
 use crate::duration;
 use anyhow::{bail, Context, Result};
 use io_can::{RxFilter, SocketCanTransport};
+use rt_core::config::PlantConfig;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -48,9 +56,17 @@ pub struct DriveArgs {
     /// Write the summary as JSON here.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Run the simulator's vehicle model (the configuration's reduced chassis) and send
+    /// RACK_LOAD: the chassis of a plant with `runtime.chassis = "can"`.
+    #[arg(long)]
+    pub vehicle_model: bool,
+    /// Send ROAD_FRICTION: `0.4` (constant) or `T:MU,...` in scenario seconds, e.g.
+    /// `0:1,2:0.3,3.5:1` (a scale on the tyres' friction, 1 = the configured road).
+    #[arg(long, value_name = "PROFILE")]
+    pub road_friction: Option<String>,
 }
 
-pub fn run(args: &DriveArgs) -> Result<()> {
+pub fn run(config: &PlantConfig, args: &DriveArgs) -> Result<()> {
     if args.can == can_link::LOOPBACK {
         bail!(
             "--can loopback is in-process only: use `steerplant run --can loopback`, which runs \
@@ -68,6 +84,17 @@ pub fn run(args: &DriveArgs) -> Result<()> {
     }
     if args.status_ms > 0 {
         cfg.status_every = Duration::from_millis(args.status_ms);
+    }
+    if args.vehicle_model {
+        cfg.vehicle = Some(VehicleModel::new(
+            config,
+            config.runtime.coupling(),
+            cfg.torque_period.as_secs_f64(),
+        ));
+    }
+    if let Some(p) = &args.road_friction {
+        cfg.friction =
+            Some(FrictionProfile::parse(p).map_err(|e| anyhow::anyhow!("--road-friction: {e}"))?);
     }
     let decoder_ids: Vec<(u32, bool)> = io_can::Layout::from_db(&db)?
         .outbound()
@@ -116,6 +143,9 @@ pub fn run(args: &DriveArgs) -> Result<()> {
             "skipped": summary.skipped,
             "sent_torque": summary.sent[0],
             "sent_speed": summary.sent[1],
+            "sent_rack_load": summary.sent_rack_load,
+            "sent_road_friction": summary.sent_friction,
+            "vehicle": summary.vehicle,
             "tx_errors": summary.tx_errors,
             "swa_deg": v.swa_rad.to_degrees(),
             "swa_min_deg": v.swa_min_rad.to_degrees(),

@@ -6,6 +6,7 @@ use crate::soak::run::{self, SoakOptions};
 use crate::soak::schedule::{FaultSchedule, Timing};
 use anyhow::{anyhow, bail, Result};
 use rt_core::config::PlantConfig;
+use rt_core::runtime::ChassisProvider;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -99,7 +100,7 @@ Exit status: 0 PASS; 1 FAIL (the failed invariants are printed); 2 an error (it 
 verdict INTERRUPTED, never PASS.";
 
 /// The soak's options from its arguments (everything but the run itself).
-pub fn options(args: &SoakArgs) -> Result<SoakOptions> {
+pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
     let duration = args.duration;
     let timing = Timing {
         period: args.period,
@@ -111,6 +112,9 @@ pub fn options(args: &SoakArgs) -> Result<SoakOptions> {
         bail!("--period must be at least 100 ms");
     }
     let schedule = match args.faults.as_str() {
+        "default" if config.runtime.chassis_provider() == ChassisProvider::Can => {
+            FaultSchedule::default_over_can_for(duration, &timing)
+        }
         "default" => FaultSchedule::default_for(duration, &timing),
         spec => FaultSchedule::parse(spec),
     }
@@ -141,7 +145,7 @@ pub fn options(args: &SoakArgs) -> Result<SoakOptions> {
 
 pub fn run(config: &PlantConfig, args: &SoakArgs) -> Result<()> {
     super::check_cores(config, true, true)?;
-    let opts = options(args)?;
+    let opts = options(config, args)?;
     let outcome = run::run(config, &opts)?;
     let failed: Vec<&str> = outcome
         .invariants
@@ -187,7 +191,7 @@ mod tests {
     fn default_duration_holds_the_default_schedule() {
         // `steerplant soak` with no arguments: the options it would run with.
         let args = Cli::parse_from(["soak"]).soak;
-        let opts = options(&args).expect("the defaults must work together");
+        let opts = options(&PlantConfig::embedded_default(), &args).expect("the defaults must work together");
         assert_eq!(opts.duration, std::time::Duration::from_secs(90));
         // One whole round: every kind, the cut twice.
         assert_eq!(opts.schedule.events.len(), 9);
@@ -197,7 +201,7 @@ mod tests {
         assert!(opts.test_slow_epas.is_zero());
         // 60 s (the old default) cannot hold a round: refused with the reason.
         let short = Cli::parse_from(["soak", "--duration", "60s"]).soak;
-        let e = options(&short).unwrap_err().to_string();
+        let e = options(&PlantConfig::embedded_default(), &short).unwrap_err().to_string();
         assert!(e.contains("the schedule needs 84.8 s"), "{e}");
     }
 }

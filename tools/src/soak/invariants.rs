@@ -106,7 +106,8 @@ pub fn expected_delta(kind: &FaultKind, env: &LinkEnv) -> [u64; 7] {
         FaultKind::Dlc(n) => [0, 0, 1, n.into(), 0, 0, n.into()],
         FaultKind::Unknown(n) => [0, 0, 0, 0, n.into(), 0, n.into()],
         FaultKind::Range(n) => [0, 0, 0, 0, 0, n.into(), 0],
-        FaultKind::Chassis(_) | FaultKind::Load(_) => [0; 7],
+        // Every RACK_LOAD of a pause is missing, none is bad: no counter.
+        FaultKind::Chassis(_) | FaultKind::Load(_) | FaultKind::RackLoad(_) => [0; 7],
     }
 }
 
@@ -136,7 +137,7 @@ pub fn expected(s: &FaultSchedule, env: &LinkEnv) -> Expected {
             FaultKind::Dlc(n) => i.dlc += u64::from(n),
             FaultKind::Unknown(n) => i.unknown += u64::from(n),
             FaultKind::Range(n) => i.range += u64::from(n),
-            FaultKind::Chassis(_) | FaultKind::Load(_) => {}
+            FaultKind::Chassis(_) | FaultKind::Load(_) | FaultKind::RackLoad(_) => {}
         }
     }
     e
@@ -164,6 +165,8 @@ pub fn detection_bits(kind: &FaultKind, env: &LinkEnv) -> Option<(u16, u16)> {
         FaultKind::Unknown(_) => Some((can_fault::UNKNOWN_ID, 0)),
         FaultKind::Range(_) => Some((can_fault::RANGE_ERROR, 0)),
         FaultKind::Chassis(_) => Some((0, PLANT_CHASSIS_STALE)),
+        // The bridge's timeout and the EPAS's staleness fault, both.
+        FaultKind::RackLoad(_) => Some((can_fault::RACK_LOAD_STALE, PLANT_CHASSIS_STALE)),
         FaultKind::Load(_) => None,
     }
 }

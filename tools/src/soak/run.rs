@@ -27,7 +27,9 @@ use super::invariants::{
 };
 use super::monitor::{Monitor, Tap};
 use super::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing, RANGE_RAW, UNKNOWN_ID};
-use crate::can_link::{self, CanOptions, DriveConfig, DriveEmulator, TorqueSource, LOOPBACK};
+use crate::can_link::{
+    self, CanOptions, DriveConfig, DriveEmulator, TorqueSource, VehicleModel, LOOPBACK,
+};
 use crate::report::{self, hlog, Budgets};
 use anyhow::{anyhow, bail, Context, Result};
 use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
@@ -43,8 +45,8 @@ use rt_core::runtime::reporter::{spawn_reporter, LoopReport, Reporter, ReporterC
 use rt_core::runtime::stats::new_histogram;
 use rt_core::runtime::timer::monotonic_now_ns;
 use rt_core::runtime::{
-    alloc, signal, spawn_rt, LoopCounters, LoopHandle, LoopSummary, Percentiles, PlatformFacts,
-    RtSpec, RtThread,
+    alloc, signal, spawn_rt, ChassisProvider, LoopCounters, LoopHandle, LoopSummary, Percentiles,
+    PlatformFacts, RtSpec, RtThread,
 };
 use rt_core::scenario::Scenario;
 use serde_json::{json, Value};
@@ -399,6 +401,24 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let rt = &config.runtime;
     let platform = PlatformFacts::detect();
     let loopback = opts.can == LOOPBACK;
+    // runtime.chassis = "can": the simulator's vehicle model is the chassis (the emulator in
+    // vehicle-model mode, the link publishes the chassis state); no chassis loop runs.
+    let over_can = rt.chassis_provider() == ChassisProvider::Can;
+    for e in &opts.schedule.events {
+        match (e.kind, over_can) {
+            (FaultKind::Chassis(_), true) => bail!(
+                "fault schedule: {} needs a chassis loop; with runtime.chassis = \"can\" pause \
+                 the simulator's rack load instead (rackload<D>)",
+                e.kind
+            ),
+            (FaultKind::RackLoad(_), false) => bail!(
+                "fault schedule: {} pauses the simulator's RACK_LOAD, which only a plant with \
+                 runtime.chassis = \"can\" uses",
+                e.kind
+            ),
+            _ => {}
+        }
+    }
     let env = LinkEnv {
         link_timeout: can_link::bridge_config(&config.can).link_timeout,
         unknown_filtered: !loopback,
@@ -503,14 +523,18 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
         },
         vec![("epas".into(), erx)],
     )?;
-    let mut chassis_n = 1;
+    let mut chassis_n = u32::from(!over_can);
     let chassis_dir = |n: u32| opts.out.join(format!(".chassis-{n}"));
-    let mut chassis = Some(start_chassis(
-        &setup,
-        ChassisStart::at_grid(grid),
-        &chassis_dir(chassis_n),
-        &comment,
-    )?);
+    let mut chassis = if over_can {
+        None
+    } else {
+        Some(start_chassis(
+            &setup,
+            ChassisStart::at_grid(grid),
+            &chassis_dir(chassis_n),
+            &comment,
+        )?)
+    };
     let mut chassis_done = ChassisTotals::new();
 
     // The simulator.
@@ -518,6 +542,9 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     dcfg.repeat = true;
     dcfg.duration = None;
     dcfg.status_every = Duration::from_secs(3600);
+    if over_can {
+        dcfg.vehicle = Some(VehicleModel::new(config, setup.coupling, 1e-3));
+    }
     // The simulator runs as an ideal one: SCHED_FIFO on the EPAS core below the EPAS loop
     // (which preempts it within microseconds; the chassis core keeps only the chassis loop and
     // the CAN link, so the simulator never delays the chassis). Its 1 kHz torque stream then
@@ -605,6 +632,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
                     FaultKind::Unknown(n) => faults.burst_unknown(n, UNKNOWN_ID),
                     FaultKind::Range(n) => faults.out_of_range_torque(n, RANGE_RAW),
                     FaultKind::Load(d) => load.load(d),
+                    FaultKind::RackLoad(d) => faults.pause_rack_load(d),
                     FaultKind::Chassis(d) => {
                         if let Some(c) = chassis.take() {
                             c.stop(&mut chassis_done)?;
@@ -814,7 +842,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let epas_c = epas_report.compute_percentiles();
     let ch_c = Percentiles::of(ch_compute);
     let ch_w = Percentiles::of(ch_wakeup);
-    let loops = vec![
+    let mut loops = vec![
         LoopFacts {
             name: "epas".into(),
             ticks: epas_summary.counters.ticks,
@@ -827,19 +855,24 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
             wakeup_p99_ns: epas_w.p99,
             wakeup_max_ns: epas_w.max,
         },
-        LoopFacts {
-            name: "chassis".into(),
-            ticks: ch_counters.ticks,
-            overruns: ch_counters.overruns,
-            skipped: ch_counters.skipped,
-            compute_overruns: ch_counters.compute_overruns,
-            compute_p999_ns: ch_c.p999,
-            compute_budget_ns: rt.chassis_compute_budget_us * 1000,
-            wakeup_p50_ns: ch_w.p50,
-            wakeup_p99_ns: ch_w.p99,
-            wakeup_max_ns: ch_w.max,
-        },
     ];
+    // With runtime.chassis = "can" no chassis loop ran: the simulator's model is the chassis.
+    if !over_can {
+        loops.push(
+            LoopFacts {
+                name: "chassis".into(),
+                ticks: ch_counters.ticks,
+                overruns: ch_counters.overruns,
+                skipped: ch_counters.skipped,
+                compute_overruns: ch_counters.compute_overruns,
+                compute_p999_ns: ch_c.p999,
+                compute_budget_ns: rt.chassis_compute_budget_us * 1000,
+                wakeup_p50_ns: ch_w.p50,
+                wakeup_p99_ns: ch_w.p99,
+                wakeup_max_ns: ch_w.max,
+            }
+        );
+    }
     let facts = RunFacts {
         duration_s: elapsed.as_secs_f64(),
         warmup_s: t.warmup.as_secs_f64(),

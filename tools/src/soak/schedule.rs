@@ -14,6 +14,10 @@
 //! | `range[xN]` | frames (default 3) | N DRIVER_TORQUE frames at 30 Nm (DBC range +-25 Nm) |
 //! | `chassis[<D>]` | down time (default 500ms) | the chassis loop stopped, restarted after D |
 //! | `load[<D>]` | duration (default 2s) | a busy thread pinned to the EPAS core for D |
+//! | `rackload[<D>]` | pause (default 500ms) | `runtime.chassis = "can"`: the simulator's RACK_LOAD stream stopped for D (stale after `can.rack_load_timeout_ms`) |
+//!
+//! With `runtime.chassis = "can"` there is no chassis loop to stop: the default schedule has
+//! `rackload` in place of `chassis` ([`FaultKind::defaults_over_can`]).
 //!
 //! Durations: a number with `ms`, `s`, `m` or `h` (`100ms`, `1.5s`, `1m30s`); a bare number is
 //! seconds. `none` is the empty schedule; `default` the default one. Example:
@@ -35,6 +39,9 @@ pub const UNKNOWN_ID: u32 = 0x7A0;
 /// Extra time a chassis restart takes beyond its down time (stop at a period boundary, join
 /// the running grid 100 ms ahead).
 pub const CHASSIS_RESTART_SLACK: Duration = Duration::from_millis(250);
+/// Extra time after a RACK_LOAD pause until the chassis steps are fresh again: the EPAS waits
+/// 3 chassis steps (30 ms) before it holds, then catches up 4 model steps per tick.
+pub const RACK_LOAD_RESUME_SLACK: Duration = Duration::from_millis(100);
 
 /// One kind of fault with its parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,6 +62,8 @@ pub enum FaultKind {
     Chassis(Duration),
     /// CPU load on the EPAS core for the duration.
     Load(Duration),
+    /// RACK_LOAD stream paused for the duration (`runtime.chassis = "can"`).
+    RackLoad(Duration),
 }
 
 fn fmt_duration(d: Duration) -> String {
@@ -79,6 +88,7 @@ impl fmt::Display for FaultKind {
             FaultKind::Range(n) => write!(f, "rangex{n}"),
             FaultKind::Chassis(d) => write!(f, "chassis{}", fmt_duration(*d)),
             FaultKind::Load(d) => write!(f, "load{}", fmt_duration(*d)),
+            FaultKind::RackLoad(d) => write!(f, "rackload{}", fmt_duration(*d)),
         }
     }
 }
@@ -95,6 +105,7 @@ impl FaultKind {
             FaultKind::Range(_) => "range",
             FaultKind::Chassis(_) => "chassis",
             FaultKind::Load(_) => "load",
+            FaultKind::RackLoad(_) => "rackload",
         }
     }
 
@@ -103,6 +114,8 @@ impl FaultKind {
         match *self {
             FaultKind::Cut(d) | FaultKind::Load(d) => d,
             FaultKind::Chassis(d) => d + CHASSIS_RESTART_SLACK,
+            // The EPAS catches up on the steps it waited for the chassis (model lag).
+            FaultKind::RackLoad(d) => d + RACK_LOAD_RESUME_SLACK,
             FaultKind::Crc(n) | FaultKind::Dlc(n) | FaultKind::Range(n) => {
                 Duration::from_millis(u64::from(n))
             }
@@ -116,8 +129,20 @@ impl FaultKind {
     pub fn disturbs_outputs(&self) -> bool {
         matches!(
             self,
-            FaultKind::Cut(_) | FaultKind::Range(_) | FaultKind::Chassis(_)
+            FaultKind::Cut(_) | FaultKind::Range(_) | FaultKind::Chassis(_) | FaultKind::RackLoad(_)
         )
+    }
+
+    /// [`FaultKind::defaults`] for a plant whose chassis is the simulator's
+    /// (`runtime.chassis = "can"`): the RACK_LOAD pause in place of the chassis restart.
+    pub fn defaults_over_can() -> Vec<FaultKind> {
+        Self::defaults()
+            .into_iter()
+            .map(|k| match k {
+                FaultKind::Chassis(d) => FaultKind::RackLoad(d),
+                k => k,
+            })
+            .collect()
     }
 
     /// Every kind once with its default parameter (both cut lengths), in the default order.
@@ -288,15 +313,18 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
         "range" => FaultKind::Range(parse_count(name, arg, DEFAULT_RANGE)?),
         "chassis" => FaultKind::Chassis(dur(500)?),
         "load" => FaultKind::Load(dur(2000)?),
+        "rackload" => FaultKind::RackLoad(dur(500)?),
         _ => {
             return Err(format!(
                 "unknown fault `{s}` (cut<D>, crc[xN], counter[xK], dlc[xN], unknown[xN], \
-                 range[xN], chassis[<D>], load[<D>])"
+                 range[xN], chassis[<D>], load[<D>], rackload[<D>])"
             ))
         }
     };
     match k {
-        FaultKind::Cut(d) | FaultKind::Chassis(d) | FaultKind::Load(d) if d.is_zero() => {
+        FaultKind::Cut(d) | FaultKind::Chassis(d) | FaultKind::Load(d) | FaultKind::RackLoad(d)
+            if d.is_zero() =>
+        {
             Err(format!("`{s}`: the duration must be positive"))
         }
         FaultKind::Crc(n) | FaultKind::Dlc(n) if n >= 40 => Err(format!(
@@ -353,7 +381,17 @@ impl FaultSchedule {
     /// fault with the time [`need`] says it takes. Too short a `duration` for one round is an
     /// error that says how long is needed.
     pub fn default_for(duration: Duration, t: &Timing) -> Result<Self, String> {
-        let one_round = FaultKind::defaults();
+        Self::rounds_of(FaultKind::defaults(), duration, t)
+    }
+
+    /// [`FaultSchedule::default_for`] with `runtime.chassis = "can"`
+    /// ([`FaultKind::defaults_over_can`]).
+    pub fn default_over_can_for(duration: Duration, t: &Timing) -> Result<Self, String> {
+        Self::rounds_of(FaultKind::defaults_over_can(), duration, t)
+    }
+
+    /// As many whole rounds of `one_round` as fit in `duration`, spread.
+    fn rounds_of(one_round: Vec<FaultKind>, duration: Duration, t: &Timing) -> Result<Self, String> {
         let round: Duration = one_round.iter().map(|k| need(k, t)).sum();
         let rounds = if round.is_zero() {
             1
@@ -496,6 +534,24 @@ mod tests {
         // Display gives a SPEC that parses back to the same schedule.
         assert_eq!(FaultSchedule::parse(&s.to_string()).unwrap(), s);
         assert_eq!(FaultSchedule::parse("none").unwrap().events.len(), 0);
+    }
+
+    #[test]
+    fn soak_schedule_rack_load_pause_over_can() {
+        let s = FaultSchedule::parse("rackload@10s,rackload200ms@20s").unwrap();
+        assert_eq!(s.events[0].kind, FaultKind::RackLoad(ms(500)));
+        assert_eq!(s.events[1].kind, FaultKind::RackLoad(ms(200)));
+        assert_eq!(FaultSchedule::parse(&s.to_string()).unwrap(), s);
+        assert!(s.events[0].kind.disturbs_outputs());
+        assert_eq!(s.events[0].kind.active(), ms(600));
+        assert!(FaultSchedule::parse("rackload0s@10s").is_err());
+        let t = Timing::default();
+        let d = Duration::from_secs(90);
+        let over_can = FaultSchedule::default_over_can_for(d, &t).unwrap();
+        over_can.check(d, &t).unwrap();
+        let kinds: Vec<&str> = over_can.events.iter().map(|e| e.kind.name()).collect();
+        assert!(kinds.contains(&"rackload") && !kinds.contains(&"chassis"), "{kinds:?}");
+        assert_eq!(over_can.events.len(), 9);
     }
 
     #[test]
