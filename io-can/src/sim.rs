@@ -112,7 +112,8 @@ impl DriverEncoder {
         if let Some(v) = friction {
             put(&r.friction, &mut f.data, v);
         }
-        r.valid.set_raw_bits(&mut f.data, u64::from(friction.is_some()));
+        r.valid
+            .set_raw_bits(&mut f.data, u64::from(friction.is_some()));
         Some(seal(&r.msg, &mut self.counters[C_FRICTION], f))
     }
 

@@ -365,7 +365,13 @@ fn a_small_output_buffer_keeps_frames_due() {
     assert_eq!(ids, vec![0x200, 0x210, 0x220, 0x221]);
     assert_eq!(
         b.inbound_ids().map(|i| i.map(|(id, _)| id)),
-        [Some(0x100), Some(0x110), Some(0x120), Some(0x128), Some(0x130)]
+        [
+            Some(0x100),
+            Some(0x110),
+            Some(0x120),
+            Some(0x128),
+            Some(0x130)
+        ]
     );
 }
 
@@ -378,8 +384,7 @@ fn bus_load_is_reported_and_limited() {
     // 1 kHz DRIVER_TORQUE (4 bytes: 95 bits), STEERING_STATE (6 bytes: 115 bits) and
     // RACK_STATE (8 bytes: 135 bits), 100 Hz ADAS/SPEED/RACK_LOAD/ROAD_FRICTION (95) and
     // PLANT_STATUS (135), 10 Hz PLANT_DIAG (135).
-    let want =
-        (95.0 + 115.0 + 135.0) / 1e3 + (4.0 * 95.0 + 135.0) / 1e4 + 135.0 / 1e5;
+    let want = (95.0 + 115.0 + 135.0) / 1e3 + (4.0 * 95.0 + 135.0) / 1e4 + 135.0 / 1e5;
     assert!((l.total - want).abs() < 1e-9, "{} vs {want}", l.total);
 
     assert_eq!(worst_case_frame_bits(8, false), 135);

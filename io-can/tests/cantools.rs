@@ -63,7 +63,10 @@ fn cantools_loads_the_dbc_and_decodes_our_frames() {
             hex(f)
         ));
     }
-    let run = Command::new("python3").args(["-c", &script]).output().unwrap();
+    let run = Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&run.stdout).to_string();
     assert!(
         run.status.success(),
@@ -74,10 +77,15 @@ fn cantools_loads_the_dbc_and_decodes_our_frames() {
     assert_eq!(lines[0], db.messages.len().to_string(), "{text}");
     let has = |line: &str, sig: &str, want: f64, tol: f64| {
         let key = format!("('{sig}', ");
-        let at = line.find(&key).unwrap_or_else(|| panic!("{sig} not in {line}"));
+        let at = line
+            .find(&key)
+            .unwrap_or_else(|| panic!("{sig} not in {line}"));
         let rest = &line[at + key.len()..];
         let v: f64 = rest[..rest.find(')').unwrap()].parse().unwrap();
-        assert!((v - want).abs() <= tol, "{sig}: cantools {v}, want {want} ({line})");
+        assert!(
+            (v - want).abs() <= tol,
+            "{sig}: cantools {v}, want {want} ({line})"
+        );
     };
     has(lines[1], "RL_TieRodForce", -4321.5, 1e-9);
     has(lines[2], "RF_Friction", 0.37, 1e-9);

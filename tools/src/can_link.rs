@@ -9,11 +9,11 @@ pub use emulator::{
     DriveConfig, DriveEmulator, DriveSummary, DriveThread, FaultHandle, PlantView, TorqueSource,
     TraceSample,
 };
-pub use vehicle::{FrictionProfile, VehicleModel, VehicleStats};
 pub use io_can::link::{
     bridge_config, load_dbc, mode, tick_sync_for, CanLink, CanLinkReport, CanOptions, LinkLive,
     RecordSink, Recorder, LOOPBACK,
 };
+pub use vehicle::{FrictionProfile, VehicleModel, VehicleStats};
 
 use anyhow::Result;
 use rt_core::config::PlantConfig;

@@ -654,7 +654,10 @@ fn plant_over_loopback(
     let p = prefix(name);
     let mut cfg = config();
     cfg.runtime.chassis = chassis.into();
-    let mut setup = PlantSetup::new(cfg.clone(), rt_core::scenario::Scenario::resolve("sine").unwrap());
+    let mut setup = PlantSetup::new(
+        cfg.clone(),
+        rt_core::scenario::Scenario::resolve("sine").unwrap(),
+    );
     setup.driver = DriverMode::Bus;
     setup.bus_prefix = p.clone();
     setup.tick_sync = Some(can_link::tick_sync_for(&cfg).unwrap());
@@ -731,7 +734,11 @@ fn chassis_over_can_reproduces_the_native_run() {
     );
     let v = can.sim.vehicle.unwrap();
     assert!(v.steps + 3 >= boundaries, "{v:?}");
-    assert!(can.link.bridge.rack_load_frames >= v.steps, "{:?}", can.link.bridge);
+    assert!(
+        can.link.bridge.rack_load_frames >= v.steps,
+        "{:?}",
+        can.link.bridge
+    );
     assert_eq!(can.link.bridge.crc_errors, 0);
     // Each RACK_LOAD is used at the boundary after the one it was computed from: a macro
     // step (10 ms) old, plus the link's wake-up (measured mean 9.1-9.3 ms); never stale.
@@ -743,7 +750,12 @@ fn chassis_over_can_reproduces_the_native_run() {
                 .sim
                 .trace
                 .iter()
-                .map(|s| format!("{},{},{},{}\n", s.t_s, s.swa_rad, s.rack_force_n, s.rack_position_m))
+                .map(|s| {
+                    format!(
+                        "{},{},{},{}\n",
+                        s.t_s, s.swa_rad, s.rack_force_n, s.rack_position_m
+                    )
+                })
                 .collect();
             std::fs::write(format!("{dir}/{name}.csv"), text).unwrap();
         }
@@ -794,7 +806,10 @@ fn chassis_over_can_reproduces_the_native_run() {
     // rack force 0.0031-0.0054 aligned (at 6-13 ms), 0.011-0.018 as traced. The coupling
     // error of the native chassis itself (CS-3, anchored) is 1.25 % mean NRMSE (README).
     assert!(swa < 0.012, "SWA NRMSE {swa}");
-    assert!(swa_aligned < 0.005, "SWA NRMSE {swa_aligned} at {swa_shift} ms");
+    assert!(
+        swa_aligned < 0.005,
+        "SWA NRMSE {swa_aligned} at {swa_shift} ms"
+    );
     assert!(pos < 0.012, "rack position NRMSE {pos}");
     assert!(
         force_aligned < 0.01,
@@ -809,8 +824,10 @@ fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
     let r = plant_over_loopback("can", "canfault", |d| {
         let f = d.faults();
         // Once the source runs (the plant started), then well inside its 5 s.
-        wait_for(Duration::from_secs(5), || d.view().mode.eq(&1).then_some(()))
-            .expect("the plant runs");
+        wait_for(Duration::from_secs(5), || {
+            d.view().mode.eq(&1).then_some(())
+        })
+        .expect("the plant runs");
         std::thread::sleep(Duration::from_millis(1000));
         // One frame: more in a row at 100 Hz would be a gap over the 30 ms timeout.
         f.corrupt_rack_load_crc(1);
@@ -836,7 +853,11 @@ fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
         fault::RANGE_ERROR,
         fault::RACK_LOAD_STALE,
     ] {
-        assert_ne!(seen & bit, 0, "PS_CanFaults bit {bit:#x} never seen ({seen:#x})");
+        assert_ne!(
+            seen & bit,
+            0,
+            "PS_CanFaults bit {bit:#x} never seen ({seen:#x})"
+        );
     }
     assert_eq!(
         r.sim.view.can_faults & fault::RACK_LOAD_STALE,

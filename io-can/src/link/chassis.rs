@@ -100,7 +100,10 @@ impl CanChassis {
         } else {
             self.last.tie_rod_force
         };
-        let travel = match (e.boundary_at(m * n), m.checked_sub(1).map(|p| e.boundary_at(p * n))) {
+        let travel = match (
+            e.boundary_at(m * n),
+            m.checked_sub(1).map(|p| e.boundary_at(p * n)),
+        ) {
             (Some(now), Some(Some(before))) => now.rack_position - before.rack_position,
             _ => 0.0,
         };

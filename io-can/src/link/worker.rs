@@ -199,7 +199,11 @@ impl Link {
             self.publish_command(now);
             // After the frames: the newest RACK_LOAD for the boundary the EPAS reads next tick.
             if let Some(c) = &mut self.can_chassis {
-                c.update(&self.ports.epas.read(), self.p.bridge.rack_load_at(now), now);
+                c.update(
+                    &self.ports.epas.read(),
+                    self.p.bridge.rack_load_at(now),
+                    now,
+                );
             }
             if now >= self.last_output_ns + 2 * self.p.period_ns {
                 self.send_outputs(now, false);

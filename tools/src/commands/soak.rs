@@ -191,7 +191,8 @@ mod tests {
     fn default_duration_holds_the_default_schedule() {
         // `steerplant soak` with no arguments: the options it would run with.
         let args = Cli::parse_from(["soak"]).soak;
-        let opts = options(&PlantConfig::embedded_default(), &args).expect("the defaults must work together");
+        let opts = options(&PlantConfig::embedded_default(), &args)
+            .expect("the defaults must work together");
         assert_eq!(opts.duration, std::time::Duration::from_secs(90));
         // One whole round: every kind, the cut twice.
         assert_eq!(opts.schedule.events.len(), 9);
@@ -201,7 +202,9 @@ mod tests {
         assert!(opts.test_slow_epas.is_zero());
         // 60 s (the old default) cannot hold a round: refused with the reason.
         let short = Cli::parse_from(["soak", "--duration", "60s"]).soak;
-        let e = options(&PlantConfig::embedded_default(), &short).unwrap_err().to_string();
+        let e = options(&PlantConfig::embedded_default(), &short)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("the schedule needs 84.8 s"), "{e}");
     }
 }

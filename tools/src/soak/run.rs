@@ -842,36 +842,32 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     let epas_c = epas_report.compute_percentiles();
     let ch_c = Percentiles::of(ch_compute);
     let ch_w = Percentiles::of(ch_wakeup);
-    let mut loops = vec![
-        LoopFacts {
-            name: "epas".into(),
-            ticks: epas_summary.counters.ticks,
-            overruns: epas_summary.counters.overruns,
-            skipped: epas_summary.counters.skipped,
-            compute_overruns: epas_summary.counters.compute_overruns,
-            compute_p999_ns: epas_c.p999,
-            compute_budget_ns: rt.epas_compute_budget_us * 1000,
-            wakeup_p50_ns: epas_w.p50,
-            wakeup_p99_ns: epas_w.p99,
-            wakeup_max_ns: epas_w.max,
-        },
-    ];
+    let mut loops = vec![LoopFacts {
+        name: "epas".into(),
+        ticks: epas_summary.counters.ticks,
+        overruns: epas_summary.counters.overruns,
+        skipped: epas_summary.counters.skipped,
+        compute_overruns: epas_summary.counters.compute_overruns,
+        compute_p999_ns: epas_c.p999,
+        compute_budget_ns: rt.epas_compute_budget_us * 1000,
+        wakeup_p50_ns: epas_w.p50,
+        wakeup_p99_ns: epas_w.p99,
+        wakeup_max_ns: epas_w.max,
+    }];
     // With runtime.chassis = "can" no chassis loop ran: the simulator's model is the chassis.
     if !over_can {
-        loops.push(
-            LoopFacts {
-                name: "chassis".into(),
-                ticks: ch_counters.ticks,
-                overruns: ch_counters.overruns,
-                skipped: ch_counters.skipped,
-                compute_overruns: ch_counters.compute_overruns,
-                compute_p999_ns: ch_c.p999,
-                compute_budget_ns: rt.chassis_compute_budget_us * 1000,
-                wakeup_p50_ns: ch_w.p50,
-                wakeup_p99_ns: ch_w.p99,
-                wakeup_max_ns: ch_w.max,
-            }
-        );
+        loops.push(LoopFacts {
+            name: "chassis".into(),
+            ticks: ch_counters.ticks,
+            overruns: ch_counters.overruns,
+            skipped: ch_counters.skipped,
+            compute_overruns: ch_counters.compute_overruns,
+            compute_p999_ns: ch_c.p999,
+            compute_budget_ns: rt.chassis_compute_budget_us * 1000,
+            wakeup_p50_ns: ch_w.p50,
+            wakeup_p99_ns: ch_w.p99,
+            wakeup_max_ns: ch_w.max,
+        });
     }
     let facts = RunFacts {
         duration_s: elapsed.as_secs_f64(),

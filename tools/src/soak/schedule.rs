@@ -129,7 +129,10 @@ impl FaultKind {
     pub fn disturbs_outputs(&self) -> bool {
         matches!(
             self,
-            FaultKind::Cut(_) | FaultKind::Range(_) | FaultKind::Chassis(_) | FaultKind::RackLoad(_)
+            FaultKind::Cut(_)
+                | FaultKind::Range(_)
+                | FaultKind::Chassis(_)
+                | FaultKind::RackLoad(_)
         )
     }
 
@@ -391,7 +394,11 @@ impl FaultSchedule {
     }
 
     /// As many whole rounds of `one_round` as fit in `duration`, spread.
-    fn rounds_of(one_round: Vec<FaultKind>, duration: Duration, t: &Timing) -> Result<Self, String> {
+    fn rounds_of(
+        one_round: Vec<FaultKind>,
+        duration: Duration,
+        t: &Timing,
+    ) -> Result<Self, String> {
         let round: Duration = one_round.iter().map(|k| need(k, t)).sum();
         let rounds = if round.is_zero() {
             1
@@ -550,7 +557,10 @@ mod tests {
         let over_can = FaultSchedule::default_over_can_for(d, &t).unwrap();
         over_can.check(d, &t).unwrap();
         let kinds: Vec<&str> = over_can.events.iter().map(|e| e.kind.name()).collect();
-        assert!(kinds.contains(&"rackload") && !kinds.contains(&"chassis"), "{kinds:?}");
+        assert!(
+            kinds.contains(&"rackload") && !kinds.contains(&"chassis"),
+            "{kinds:?}"
+        );
         assert_eq!(over_can.events.len(), 9);
     }
 
