@@ -100,7 +100,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Command::Soak(args) => commands::soak::run(&load_config(cli)?, args),
         Command::Run(args) => commands::run::run(&load_config(cli)?, args),
         Command::Baseline(args) => commands::baseline::run(&load_config(cli)?, args),
-        Command::Drive(args) => commands::drive::run(args),
+        Command::Drive(args) => commands::drive::run(&load_config(cli)?, args),
         Command::Monitor(args) => commands::monitor::run(&load_config(cli)?, args),
         Command::Set(args) => commands::set::run(&load_config(cli)?, args),
         Command::Fmu(command) => {

@@ -40,7 +40,7 @@ pub mod payload;
 
 pub use payload::{
     BoundaryValue, BusPayload, ChassisStatePayload, DriverCommand, EpasStatePayload,
-    PlantStatusPayload, HISTORY,
+    PlantStatusPayload, RackLoadPayload, HISTORY,
 };
 pub use payload::{
     CanLinkStatsPayload, LoopStatsPayload, LoopWindowStats, TuningRequestPayload,

@@ -1231,8 +1231,18 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
     if opts.role.has_epas() {
         ensure_no_live_plant(&setup.bus_prefix)?;
     }
+    // runtime.chassis = "can": the CAN link publishes the chassis state from the simulator's
+    // RACK_LOAD; no chassis loop runs here.
+    let chassis_over_can = rt.chassis_provider() == super::ChassisProvider::Can;
+    if chassis_over_can && opts.role == Role::Chassis {
+        return Err(
+            "runtime.chassis = \"can\": the simulator's vehicle model is the chassis, there is \
+             no chassis loop to run (use --role all or epas with the CAN link)"
+                .into(),
+        );
+    }
     // The chassis slot's model, before anything starts: a refused FMU is an error at once.
-    let mut model = match opts.role.has_chassis() {
+    let mut model = match opts.role.has_chassis() && !chassis_over_can {
         true => Some(setup.chassis_factory.build(&setup.config)?),
         false => None,
     };
@@ -1262,7 +1272,7 @@ pub fn run_plant(mut opts: PlantRunOptions) -> Result<PlantRunReport, String> {
         Some(grid) => ChassisStart::at_grid(grid),
         None => align_to_epas(&setup, opts.align_timeout)?,
     };
-    if opts.role.has_chassis() {
+    if opts.role.has_chassis() && !chassis_over_can {
         let spec = rt.chassis_loop_spec();
         stop_flags.push(spec.stop.clone());
         let (h, rx, c) = spawn_chassis_with(&setup, spec, start, model.take()).map_err(io)?;
