@@ -4,3 +4,4 @@
 pub mod can_link;
 pub mod duration;
 pub mod error_text;
+pub mod zenoh_link;

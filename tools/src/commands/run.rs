@@ -80,6 +80,8 @@ pub struct RunArgs {
     /// Chassis role: how long to wait for a running EPAS (`10s`, `1m`).
     #[arg(long, default_value = "10s", value_parser = duration::non_negative, allow_hyphen_values = true)]
     pub align_timeout: Duration,
+    #[command(flatten)]
+    pub zenoh: steerplant::zenoh_link::ZenohArgs,
 }
 
 const RUN_HELP: &str = "\
@@ -447,7 +449,8 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
         ..CanOptions::default()
     };
     let want_can = args.can.is_some() || args.record.is_some() || args.replay.is_some();
-    let mut setup = setup_from_args(config, args, want_can)?;
+    steerplant::zenoh_link::check_driver(&args.zenoh, want_can, args.driver.as_deref())?;
+    let mut setup = setup_from_args(config, args, want_can || args.zenoh.drives())?;
     signal::install_stop_handler().context("installing the SIGINT/SIGTERM handler")?;
     // Before the CAN link and its threads start: they inherit main's CPU mask, and a second
     // plant on a prefix in use is refused before anything real-time runs.
@@ -476,6 +479,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
     } else {
         None
     };
+    let gateway = steerplant::zenoh_link::start(&args.zenoh, &setup.bus_prefix)?;
 
     let mut opts = PlantRunOptions::new(setup.clone(), args.duration);
     opts.role = role;
@@ -498,6 +502,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
     let [base, chassis_base] = floors.map(|f| f.and_then(finish_floor));
     can_stop.store(true, Ordering::Release);
     let can_report = link.map(|l| l.join());
+    let zenoh_report = gateway.map(|g| g.join());
     let report = report?;
     let link_allocations = match &can_report {
         Some(Ok(r)) => r.link.allocations,
@@ -558,6 +563,9 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
             Err(e) => eprintln!("CAN link: {}", steerplant::error_text::chain(&e)),
         }
     }
+    if let Some(z) = &zenoh_report {
+        println!("{}", z.summary_line());
+    }
     println!("reports: {}", args.out.display());
 
     if let Some(path) = &args.json {
@@ -595,6 +603,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
             "baseline": base,
             "baseline_chassis": chassis_base,
             "can": can_json,
+            "zenoh": zenoh_report,
         });
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;

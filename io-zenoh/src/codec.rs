@@ -1,0 +1,407 @@
+//! The payloads on zenoh: UTF-8 JSON objects (zenoh encoding `application/json`), field names
+//! carrying their SI unit (`swa_rad`, `rack_force_n`).
+//!
+//! Why JSON and not the bus's `#[repr(C)]` layout or CBOR: every language reads it with its
+//! standard library (Python's `json`, no `struct` format string to keep in step with a Rust
+//! struct), a field can be added without breaking a reader (readers ignore unknown fields, so
+//! the key's `v1` only changes on an incompatible change), and a human can watch a topic with
+//! any zenoh tool. The cost is size and encoding time: about 400 bytes per state sample and a
+//! few microseconds, on the gateway thread, which is not real-time; at the default 100 Hz that
+//! is 40 kB/s per topic. JSON has no NaN: the plant never publishes one (the loops clamp), and
+//! a command holding one is refused.
+
+use rt_core::bus::{ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload};
+use rt_core::runtime::plant::{fault, mode};
+use serde::{Deserialize, Serialize};
+
+/// `steerplant/<prefix>/v1/state/epas`: the newest EPAS state at the gateway's publish instant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpasStateV1 {
+    /// EPAS step the state belongs to (1 kHz steps by default).
+    pub step: u64,
+    /// The EPAS loop's publication counter.
+    pub seq: u64,
+    pub swa_rad: f64,
+    pub swa_rate_rad_s: f64,
+    pub torsion_bar_torque_nm: f64,
+    pub rack_position_m: f64,
+    pub rack_velocity_m_s: f64,
+    /// Assist force on the rack.
+    pub rack_force_n: f64,
+    pub motor_speed_rad_s: f64,
+    pub motor_torque_nm: f64,
+    pub vehicle_speed_m_s: f64,
+    /// Bit 0: a value was clamped by the EPAS loop.
+    pub flags: u64,
+    /// CLOCK_MONOTONIC of the gateway right before the put, ns: comparable only on the same
+    /// host (publish-to-receive latency).
+    pub publish_mono_ns: u64,
+}
+
+impl EpasStateV1 {
+    /// From the bus payload, stamped `publish_mono_ns`.
+    pub fn from_bus(p: &EpasStatePayload, publish_mono_ns: u64) -> Self {
+        Self {
+            step: p.step,
+            seq: p.seq,
+            swa_rad: p.swa,
+            swa_rate_rad_s: p.swa_rate,
+            torsion_bar_torque_nm: p.torsion_bar_torque,
+            rack_position_m: p.rack_position,
+            rack_velocity_m_s: p.rack_velocity,
+            rack_force_n: p.rack_force,
+            motor_speed_rad_s: p.motor_speed,
+            motor_torque_nm: p.motor_torque,
+            vehicle_speed_m_s: p.vehicle_speed,
+            flags: p.flags,
+            publish_mono_ns,
+        }
+    }
+}
+
+/// `steerplant/<prefix>/v1/state/chassis`: the newest chassis state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChassisStateV1 {
+    /// Chassis step (100 Hz steps by default).
+    pub step: u64,
+    pub seq: u64,
+    /// Along the rack, the chassis output convention.
+    pub tie_rod_force_n: f64,
+    pub yaw_rate_rad_s: f64,
+    pub lateral_velocity_m_s: f64,
+    pub lateral_acceleration_m_s2: f64,
+    pub road_wheel_angle_left_rad: f64,
+    pub road_wheel_angle_right_rad: f64,
+    pub rack_position_m: f64,
+    pub vehicle_speed_m_s: f64,
+    pub overruns: u64,
+    pub lost_steps: u64,
+    pub flags: u64,
+    pub publish_mono_ns: u64,
+}
+
+impl ChassisStateV1 {
+    pub fn from_bus(p: &ChassisStatePayload, publish_mono_ns: u64) -> Self {
+        Self {
+            step: p.step,
+            seq: p.seq,
+            tie_rod_force_n: p.tie_rod_force,
+            yaw_rate_rad_s: p.yaw_rate,
+            lateral_velocity_m_s: p.lateral_velocity,
+            lateral_acceleration_m_s2: p.lateral_acceleration,
+            road_wheel_angle_left_rad: p.road_wheel_angle_left,
+            road_wheel_angle_right_rad: p.road_wheel_angle_right,
+            rack_position_m: p.rack_position,
+            vehicle_speed_m_s: p.vehicle_speed,
+            overruns: p.overruns,
+            lost_steps: p.lost_steps,
+            flags: p.flags,
+            publish_mono_ns,
+        }
+    }
+}
+
+/// Where the remote driver stands, as the status reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RemoteDriverState {
+    /// Commands are not accepted from zenoh (no `--zenoh-accept-commands`).
+    Off,
+    /// Accepted, but none has arrived yet (the plant sees zero torque, link lost).
+    Waiting,
+    /// The newest command is younger than the command timeout.
+    Active,
+    /// The stream stopped: the torque fades (then stays) at zero.
+    Lost,
+}
+
+/// What the gateway itself reports in the status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GatewayStatusV1 {
+    pub accept_commands: bool,
+    pub remote_driver: RemoteDriverState,
+    pub driver_commands_accepted: u64,
+    pub driver_commands_rejected: u64,
+    pub param_changes_accepted: u64,
+    pub param_changes_rejected: u64,
+    /// Why the newest refused command was refused (key expression, field, value).
+    pub last_rejection: Option<String>,
+    /// Remote command streams that stopped (timeouts).
+    pub link_lost_events: u64,
+    /// The gateway's publish rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// `steerplant/<prefix>/v1/status`: plant health (written by the EPAS loop) and the gateway's
+/// own counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusV1 {
+    pub step: u64,
+    pub seq: u64,
+    /// 0 INIT, 1 RUN, 2 DEGRADED (the DBC's PS_Mode numbers).
+    pub mode: u32,
+    pub mode_name: String,
+    pub fault_bits: u32,
+    /// The names of the set fault bits (`chassis_stale`, `epas_clamped`, `chassis_clamped`,
+    /// `driver_stale`, `model_lag`).
+    pub faults: Vec<String>,
+    pub epas_ticks: u64,
+    pub epas_overruns: u64,
+    pub chassis_overruns: u64,
+    pub stale_chassis_steps: u64,
+    pub period_ns: u64,
+    pub chassis_ratio: u64,
+    pub gateway: GatewayStatusV1,
+    pub publish_mono_ns: u64,
+}
+
+/// Fault bit names, in bit order.
+pub const FAULT_NAMES: [(u32, &str); 5] = [
+    (fault::CHASSIS_STALE, "chassis_stale"),
+    (fault::EPAS_CLAMPED, "epas_clamped"),
+    (fault::CHASSIS_CLAMPED, "chassis_clamped"),
+    (fault::DRIVER_STALE, "driver_stale"),
+    (fault::MODEL_LAG, "model_lag"),
+];
+
+fn mode_name(m: u32) -> &'static str {
+    match m {
+        mode::INIT => "init",
+        mode::RUN => "run",
+        mode::DEGRADED => "degraded",
+        _ => "unknown",
+    }
+}
+
+impl StatusV1 {
+    pub fn from_bus(p: &PlantStatusPayload, gateway: GatewayStatusV1, publish_mono_ns: u64) -> Self {
+        Self {
+            step: p.step,
+            seq: p.seq,
+            mode: p.mode,
+            mode_name: mode_name(p.mode).to_string(),
+            fault_bits: p.fault_bits,
+            faults: FAULT_NAMES
+                .iter()
+                .filter(|(bit, _)| p.fault_bits & bit != 0)
+                .map(|(_, n)| n.to_string())
+                .collect(),
+            epas_ticks: p.epas_ticks,
+            epas_overruns: p.epas_overruns,
+            chassis_overruns: p.chassis_overruns,
+            stale_chassis_steps: p.stale_chassis_steps,
+            period_ns: p.period_ns,
+            chassis_ratio: p.chassis_ratio,
+            gateway,
+            publish_mono_ns,
+        }
+    }
+}
+
+/// `steerplant/<prefix>/v1/cmd/driver`, put by a remote peer: what a simulator's driver does.
+/// Only `steering_torque_nm` is required; an absent optional field means "not commanded"
+/// (external request disabled, scenario speed, configured road).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriverCommandV1 {
+    /// Driver's steering-wheel torque, N m, within +-[`MAX_DRIVER_TORQUE_NM`].
+    pub steering_torque_nm: f64,
+    /// External (lane-keeping) torque request at the handwheel, N m, within
+    /// +-[`MAX_EXTERNAL_REQUEST_NM`]; used while `external_enable`.
+    #[serde(default)]
+    pub external_request_nm: Option<f64>,
+    #[serde(default)]
+    pub external_enable: Option<bool>,
+    /// Vehicle speed, m/s, 0..=[`MAX_SPEED_M_S`].
+    #[serde(default)]
+    pub vehicle_speed_m_s: Option<f64>,
+    /// Road friction scale (1.0 = the configured dry road), within
+    /// [`ROAD_FRICTION_RANGE`].
+    #[serde(default)]
+    pub road_friction: Option<f64>,
+}
+
+/// The plant's own bound on the driver torque it accepts (rt-core's loop clamps there), N m:
+/// beyond what a driver can put into a handwheel.
+pub const MAX_DRIVER_TORQUE_NM: f64 = 50.0;
+/// The plant's bound on the external request, N m (a lane-keeping request is limited to 3).
+pub const MAX_EXTERNAL_REQUEST_NM: f64 = 10.0;
+/// The plant's speed bound, m/s (360 km/h).
+pub const MAX_SPEED_M_S: f64 = 100.0;
+/// Road friction scales accepted: from a near-frictionless film to 1.5x the dry road (racing
+/// tyres on a dry track); zero would make every tyre force vanish.
+pub const ROAD_FRICTION_RANGE: (f64, f64) = (0.01, 1.5);
+
+/// A command that was refused, with the key it came on and what was wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key}: {why}")]
+pub struct CommandError {
+    pub key: String,
+    pub why: String,
+}
+
+fn check(key: &str, field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, CommandError> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(CommandError {
+            key: key.to_string(),
+            why: format!("`{field}` = {v} is outside [{lo}, {hi}] {unit}"),
+        })
+    }
+}
+
+impl DriverCommandV1 {
+    /// Parses and range-checks a command that arrived on `key`.
+    pub fn decode(key: &str, payload: &[u8]) -> Result<Self, CommandError> {
+        let c: Self = serde_json::from_slice(payload).map_err(|e| CommandError {
+            key: key.to_string(),
+            why: format!(
+                "not a v1 driver command ({e}); expected JSON like {{\"steering_torque_nm\": 1.5}}"
+            ),
+        })?;
+        check(
+            key,
+            "steering_torque_nm",
+            c.steering_torque_nm,
+            -MAX_DRIVER_TORQUE_NM,
+            MAX_DRIVER_TORQUE_NM,
+            "N m",
+        )?;
+        if let Some(v) = c.external_request_nm {
+            let m = MAX_EXTERNAL_REQUEST_NM;
+            check(key, "external_request_nm", v, -m, m, "N m")?;
+        }
+        if let Some(v) = c.vehicle_speed_m_s {
+            check(key, "vehicle_speed_m_s", v, 0.0, MAX_SPEED_M_S, "m/s")?;
+        }
+        if let Some(v) = c.road_friction {
+            let (lo, hi) = ROAD_FRICTION_RANGE;
+            check(key, "road_friction", v, lo, hi, "(scale)")?;
+        }
+        Ok(c)
+    }
+
+    /// The bus command for this remote command, with `torque_scale` (1 while fresh, fading to
+    /// 0 after a timeout) applied to the steering torque and the external request.
+    pub fn to_bus(&self, torque_scale: f64, rx_time_ns: u64, link_lost: bool, alive: u8) -> DriverCommand {
+        let speed = self.vehicle_speed_m_s;
+        let friction = self.road_friction;
+        DriverCommand {
+            step: 0,
+            seq: 0,
+            steering_torque: self.steering_torque_nm * torque_scale,
+            external_request: self.external_request_nm.unwrap_or(0.0) * torque_scale,
+            vehicle_speed_override: speed.unwrap_or(0.0),
+            external_enable: u8::from(self.external_enable.unwrap_or(false) && !link_lost),
+            speed_override_valid: u8::from(speed.is_some()),
+            alive,
+            link_lost: u8::from(link_lost),
+            can_faults: 0,
+            road_friction_valid: u8::from(friction.is_some()),
+            _pad: 0,
+            rx_time_ns,
+            road_friction: friction.unwrap_or(1.0),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KEY: &str = "steerplant/p/v1/cmd/driver";
+
+    #[test]
+    fn a_torque_alone_is_a_command() {
+        let c = DriverCommandV1::decode(KEY, br#"{"steering_torque_nm": -2.5}"#).unwrap();
+        assert_eq!(c.steering_torque_nm, -2.5);
+        let b = c.to_bus(1.0, 7, false, 3);
+        assert_eq!(b.steering_torque, -2.5);
+        assert_eq!(
+            (b.speed_override_valid, b.road_friction_valid, b.external_enable),
+            (0, 0, 0)
+        );
+        assert_eq!((b.road_friction, b.rx_time_ns, b.alive), (1.0, 7, 3));
+    }
+
+    #[test]
+    fn every_field_reaches_the_bus_command() {
+        let c = DriverCommandV1::decode(
+            KEY,
+            br#"{"steering_torque_nm": 2, "external_request_nm": 1, "external_enable": true,
+                 "vehicle_speed_m_s": 22.2, "road_friction": 0.4}"#,
+        )
+        .unwrap();
+        let b = c.to_bus(0.5, 0, false, 0);
+        assert_eq!((b.steering_torque, b.external_request), (1.0, 0.5));
+        assert_eq!((b.external_enable, b.speed_override_valid), (1, 1));
+        assert_eq!(b.vehicle_speed_override, 22.2);
+        assert_eq!((b.road_friction_valid, b.road_friction), (1, 0.4));
+        // A lost link never keeps an external request enabled.
+        assert_eq!(c.to_bus(0.0, 0, true, 0).external_enable, 0);
+    }
+
+    #[test]
+    fn bad_commands_are_refused_naming_key_field_and_range() {
+        for (json, what) in [
+            (r#"{"steering_torque_nm": 80}"#, "`steering_torque_nm` = 80 is outside [-50, 50] N m"),
+            (r#"{"steering_torque_nm": 1, "vehicle_speed_m_s": -1}"#, "`vehicle_speed_m_s` = -1"),
+            (r#"{"steering_torque_nm": 1, "road_friction": 0}"#, "`road_friction` = 0"),
+            (r#"{"steering_torque_nm": 1, "external_request_nm": 11}"#, "`external_request_nm`"),
+            (r#"{"torque": 1}"#, "unknown field `torque`"),
+            (r#"{}"#, "missing field `steering_torque_nm`"),
+            (r#"{"steering_torque_nm": NaN}"#, "not a v1 driver command"),
+            ("1.5", "not a v1 driver command"),
+        ] {
+            let e = DriverCommandV1::decode(KEY, json.as_bytes()).unwrap_err().to_string();
+            assert!(e.starts_with(KEY), "{e}");
+            assert!(e.contains(what), "{json}: {e}");
+        }
+    }
+
+    #[test]
+    fn status_names_the_set_fault_bits_and_the_mode() {
+        let p = PlantStatusPayload {
+            mode: mode::DEGRADED,
+            fault_bits: fault::DRIVER_STALE | fault::CHASSIS_STALE,
+            ..Default::default()
+        };
+        let g = GatewayStatusV1 {
+            accept_commands: false,
+            remote_driver: RemoteDriverState::Off,
+            driver_commands_accepted: 0,
+            driver_commands_rejected: 0,
+            param_changes_accepted: 0,
+            param_changes_rejected: 0,
+            last_rejection: None,
+            link_lost_events: 0,
+            rate_hz: 100.0,
+        };
+        let s = StatusV1::from_bus(&p, g, 1);
+        assert_eq!(s.mode_name, "degraded");
+        assert_eq!(s.faults, ["chassis_stale", "driver_stale"]);
+        let j: serde_json::Value = serde_json::to_value(&s).unwrap();
+        assert_eq!(j["gateway"]["remote_driver"], "off");
+    }
+
+    #[test]
+    fn state_json_names_every_field_with_its_unit_and_round_trips_exactly() {
+        let p = EpasStatePayload {
+            step: 12,
+            seq: 11,
+            swa: 0.1 + 0.2,
+            rack_force: -1234.5678,
+            ..Default::default()
+        };
+        let s = EpasStateV1::from_bus(&p, 99);
+        let text = serde_json::to_string(&s).unwrap();
+        for f in ["\"swa_rad\"", "\"rack_force_n\"", "\"torsion_bar_torque_nm\"", "\"publish_mono_ns\":99"] {
+            assert!(text.contains(f), "{text}");
+        }
+        let back: EpasStateV1 = serde_json::from_str(&text).unwrap();
+        // Shortest round-trip floats: a reader gets the plant's f64 bit for bit.
+        assert_eq!(back.swa_rad.to_bits(), (0.1f64 + 0.2).to_bits());
+        assert_eq!(back, s);
+    }
+}
