@@ -10,7 +10,11 @@
 //! is 40 kB/s per topic. JSON has no NaN: the plant never publishes one (the loops clamp), and
 //! a command holding one is refused.
 
-use rt_core::bus::{ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload};
+use rt_core::bus::{
+    ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload, TUNING_MAX_CHANGES,
+};
+use rt_core::runtime::tuning::{ParamChange, TuningAck};
+use std::collections::BTreeMap;
 use rt_core::runtime::plant::{fault, mode};
 use serde::{Deserialize, Serialize};
 
@@ -306,6 +310,93 @@ impl DriverCommandV1 {
     }
 }
 
+/// `steerplant/<prefix>/v1/cmd/param`, put by a remote peer: live-tunable parameters and their
+/// new values, applied together or not at all, e.g. `{"controller.assist_gain_scale": 1.2}`.
+/// The keys are the configuration's (rt-core's `TUNABLES`); each value is in that key's unit
+/// and checked against the configuration's range.
+pub struct ParamChangeV1;
+
+impl ParamChangeV1 {
+    /// Parses a change that arrived on `key` into the tuning channel's changes.
+    pub fn decode(key: &str, payload: &[u8]) -> Result<Vec<ParamChange>, CommandError> {
+        let err = |why: String| CommandError {
+            key: key.to_string(),
+            why,
+        };
+        let map: BTreeMap<String, f64> = serde_json::from_slice(payload).map_err(|e| {
+            err(format!(
+                "not a v1 parameter change ({e}); expected JSON like \
+                 {{\"controller.assist_gain_scale\": 1.2}}"
+            ))
+        })?;
+        if map.is_empty() || map.len() > TUNING_MAX_CHANGES {
+            return Err(err(format!(
+                "{} changes; one request holds 1 to {TUNING_MAX_CHANGES}",
+                map.len()
+            )));
+        }
+        map.iter()
+            .map(|(k, &v)| ParamChange::new(k, v).map_err(|e| err(e.to_string())))
+            .collect()
+    }
+}
+
+/// One change as the plant applied it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AppliedChangeV1 {
+    pub key: String,
+    /// The value it ramps from.
+    pub from: f64,
+    /// The target.
+    pub to: f64,
+}
+
+/// `steerplant/<prefix>/v1/param_result`: the answer to each parameter change the gateway
+/// accepted and forwarded (`request` counts them from 1 in the order they arrived).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParamResultV1 {
+    pub request: u64,
+    pub applied: bool,
+    /// Why the plant (or the tuning channel) refused it.
+    pub error: Option<String>,
+    /// The first EPAS step computed with the changes.
+    pub applied_step: Option<u64>,
+    /// The ramp's length, EPAS steps.
+    pub ramp_steps: Option<u64>,
+    pub changes: Vec<AppliedChangeV1>,
+}
+
+impl ParamResultV1 {
+    pub fn applied(request: u64, ack: &TuningAck) -> Self {
+        Self {
+            request,
+            applied: true,
+            error: None,
+            applied_step: Some(ack.applied_step),
+            ramp_steps: Some(ack.ramp_steps),
+            changes: ack
+                .changes
+                .iter()
+                .map(|&(key, from, to)| AppliedChangeV1 {
+                    key: key.to_string(),
+                    from,
+                    to,
+                })
+                .collect(),
+        }
+    }
+    pub fn refused(request: u64, error: String) -> Self {
+        Self {
+            request,
+            applied: false,
+            error: Some(error),
+            applied_step: None,
+            ramp_steps: None,
+            changes: Vec::new(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,6 +448,24 @@ mod tests {
             let e = DriverCommandV1::decode(KEY, json.as_bytes()).unwrap_err().to_string();
             assert!(e.starts_with(KEY), "{e}");
             assert!(e.contains(what), "{json}: {e}");
+        }
+    }
+
+    #[test]
+    fn parameter_changes_name_tunable_keys_and_are_refused_whole() {
+        let k = "steerplant/p/v1/cmd/param";
+        let c = ParamChangeV1::decode(k, br#"{"controller.assist_gain_scale": 1.2}"#).unwrap();
+        assert_eq!(c.len(), 1);
+        assert_eq!(c[0].tunable().key, "controller.assist_gain_scale");
+        assert_eq!(c[0].value, 1.2);
+        for (json, what) in [
+            (r#"{"epas.rack.mass": 30}"#, "cannot be changed live"),
+            (r#"{}"#, "0 changes"),
+            (r#"{"controller.assist_gain_scale": "x"}"#, "not a v1 parameter change"),
+            (r#"[1]"#, "not a v1 parameter change"),
+        ] {
+            let e = ParamChangeV1::decode(k, json.as_bytes()).unwrap_err().to_string();
+            assert!(e.starts_with(k) && e.contains(what), "{json}: {e}");
         }
     }
 

@@ -14,6 +14,8 @@ use crate::codec::{
 use crate::config::SessionConfig;
 use crate::keys::{Keys, PrefixError};
 use crate::remote_driver::RemoteDriver;
+use crate::tuning::TuningForwarder;
+use rt_core::config::PlantConfig;
 use rt_core::bus::{
     Bus, BusError, BusReader, BusWriter, ChassisStatePayload, DriverCommand, EpasStatePayload,
     PlantStatusPayload,
@@ -53,6 +55,8 @@ pub struct GatewayOptions {
     /// Subscribe to commands and write the driver commands to the bus
     /// (`--zenoh-accept-commands`).
     pub accept_commands: bool,
+    /// The plant's configuration: parameter changes are checked against its ranges.
+    pub plant_config: PlantConfig,
 }
 
 /// Why the gateway did not start.
@@ -72,6 +76,8 @@ pub enum GatewayError {
     },
     #[error("zenoh gateway: the thread ended during set-up")]
     Thread,
+    #[error("zenoh gateway: starting the tuning thread: {0}")]
+    TuningThread(String),
 }
 
 /// What the gateway did, returned by [`Gateway::join`].
@@ -188,6 +194,8 @@ struct Worker {
     chassis_p: Publisher<'static>,
     status_p: Publisher<'static>,
     commands: Option<Subscriber<FifoChannelHandler<Sample>>>,
+    param_result_p: Publisher<'static>,
+    tuning: Option<TuningForwarder>,
     remote: RemoteDriver,
     last_epas_step: u64,
     last_seq: [u64; 3],
@@ -231,6 +239,12 @@ impl Worker {
         let epas_p = publisher(keys.epas_state())?;
         let chassis_p = publisher(keys.chassis_state())?;
         let status_p = publisher(keys.status())?;
+        let param_result_p = publisher(keys.param_result())?;
+        let tuning = opts
+            .accept_commands
+            .then(|| TuningForwarder::start(&opts.bus_prefix, opts.plant_config.clone()))
+            .transpose()
+            .map_err(|e| GatewayError::TuningThread(e.to_string()))?;
         let commands = if opts.accept_commands {
             Some(
                 session
@@ -258,6 +272,8 @@ impl Worker {
             chassis_p,
             status_p,
             commands,
+            param_result_p,
+            tuning,
             remote: RemoteDriver::default(),
             last_epas_step: 0,
             last_seq: [0; 3],
@@ -293,6 +309,7 @@ impl Worker {
                 },
                 None => std::thread::sleep(deadline.saturating_duration_since(now)),
             }
+            self.take_param_results();
         }
         if self.cmd_w.is_some() {
             // Leave zero torque behind, flagged lost: whoever reads the bus next sees no driver.
@@ -307,6 +324,10 @@ impl Worker {
             }
         }
         self.report.link_lost_events = self.remote.link_lost_events();
+        // Waits for a submit in flight, then the last answers.
+        if let Some(t) = self.tuning.take() {
+            drop(t);
+        }
         let report = self.report.clone();
         let _ = self.session.close().wait();
         report
@@ -379,6 +400,20 @@ impl Worker {
         }
     }
 
+    /// The plant's answers to forwarded parameter changes: counted and published.
+    fn take_param_results(&mut self) {
+        while let Some(r) = self.tuning.as_ref().and_then(TuningForwarder::try_result) {
+            if r.applied {
+                self.report.param_changes_accepted += 1;
+            } else {
+                self.report.param_changes_rejected += 1;
+                let why = r.error.clone().unwrap_or_default();
+                self.reject(format!("{}: request {}: {why}", self.keys.param_command(), r.request));
+            }
+            Self::put(&mut self.report, &self.param_result_p, &r);
+        }
+    }
+
     fn reject(&mut self, why: String) {
         self.report.last_rejection = Some(why);
     }
@@ -400,10 +435,14 @@ impl Worker {
                 }
             }
         } else if key == self.keys.param_command() {
-            self.report.param_changes_rejected += 1;
-            self.reject(format!(
-                "{key}: parameter changes are not available in this build"
-            ));
+            let queued = match self.tuning.as_mut() {
+                Some(t) => t.submit(&key, &payload),
+                None => Err(format!("{key}: commands are not accepted")),
+            };
+            if let Err(e) = queued {
+                self.report.param_changes_rejected += 1;
+                self.reject(e);
+            }
         } else {
             self.reject(format!(
                 "{key}: not a command key (known: {}, {})",

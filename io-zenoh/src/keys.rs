@@ -73,6 +73,11 @@ impl Keys {
     pub fn param_command(&self) -> String {
         format!("{}/cmd/param", self.base)
     }
+    /// The plant's answer to each forwarded parameter change (JSON,
+    /// [`crate::codec::ParamResultV1`]), published by the gateway.
+    pub fn param_result(&self) -> String {
+        format!("{}/param_result", self.base)
+    }
 }
 
 #[cfg(test)]
@@ -87,6 +92,7 @@ mod tests {
         assert_eq!(k.status(), "steerplant/steerplant/v1/status");
         assert_eq!(k.driver_command(), "steerplant/steerplant/v1/cmd/driver");
         assert_eq!(k.param_command(), "steerplant/steerplant/v1/cmd/param");
+        assert_eq!(k.param_result(), "steerplant/steerplant/v1/param_result");
         assert_eq!(
             Keys::new("rig/a").unwrap().base(),
             "steerplant/rig/a/v1"

@@ -4,6 +4,7 @@
 //! - [`keys`]: the key expressions, `steerplant/<prefix>/v1/...`;
 //! - [`codec`]: the JSON payloads (state, status, commands) and their checks;
 //! - [`remote_driver`]: a remote command stream's timeout and fade;
+//! - [`tuning`]: parameter changes into the plant's live-tuning channel;
 //! - [`config`]: what `--zenoh [CONFIG]` means as a zenoh session configuration;
 //! - [`gateway`]: the thread.
 //!
@@ -14,6 +15,7 @@ pub mod config;
 pub mod gateway;
 pub mod keys;
 pub mod remote_driver;
+pub mod tuning;
 
 pub use config::SessionConfig;
 pub use gateway::{Gateway, GatewayError, GatewayOptions, GatewayReport, DEFAULT_RATE_HZ};

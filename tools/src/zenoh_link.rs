@@ -52,7 +52,11 @@ impl GatewayReport {
 }
 
 /// Starts the gateway when `--zenoh` was given.
-pub fn start(args: &ZenohArgs, bus_prefix: &str) -> Result<Option<Gateway>> {
+pub fn start(
+    args: &ZenohArgs,
+    bus_prefix: &str,
+    config: &rt_core::config::PlantConfig,
+) -> Result<Option<Gateway>> {
     let Some(value) = &args.zenoh else {
         return Ok(None);
     };
@@ -64,12 +68,13 @@ pub fn start(args: &ZenohArgs, bus_prefix: &str) -> Result<Option<Gateway>> {
             session,
             rate_hz: args.zenoh_rate,
             accept_commands: args.zenoh_accept_commands,
+            plant_config: config.clone(),
         })?;
         Ok(Some(gateway))
     }
     #[cfg(not(feature = "zenoh"))]
     {
-        let _ = (value, bus_prefix);
+        let _ = (value, bus_prefix, config);
         bail!(
             "--zenoh: this steerplant was built without the zenoh gateway; build it with \
              `cargo build --release -p steerplant --features zenoh`"

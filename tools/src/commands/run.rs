@@ -479,7 +479,7 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
     } else {
         None
     };
-    let gateway = steerplant::zenoh_link::start(&args.zenoh, &setup.bus_prefix)?;
+    let gateway = steerplant::zenoh_link::start(&args.zenoh, &setup.bus_prefix, &setup.config)?;
 
     let mut opts = PlantRunOptions::new(setup.clone(), args.duration);
     opts.role = role;
