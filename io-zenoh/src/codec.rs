@@ -13,10 +13,10 @@
 use rt_core::bus::{
     ChassisStatePayload, DriverCommand, EpasStatePayload, PlantStatusPayload, TUNING_MAX_CHANGES,
 };
-use rt_core::runtime::tuning::{ParamChange, TuningAck};
-use std::collections::BTreeMap;
 use rt_core::runtime::plant::{fault, mode};
+use rt_core::runtime::tuning::{ParamChange, TuningAck};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// `steerplant/<prefix>/v1/state/epas`: the newest EPAS state at the gateway's publish instant.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -178,7 +178,11 @@ fn mode_name(m: u32) -> &'static str {
 }
 
 impl StatusV1 {
-    pub fn from_bus(p: &PlantStatusPayload, gateway: GatewayStatusV1, publish_mono_ns: u64) -> Self {
+    pub fn from_bus(
+        p: &PlantStatusPayload,
+        gateway: GatewayStatusV1,
+        publish_mono_ns: u64,
+    ) -> Self {
         Self {
             step: p.step,
             seq: p.seq,
@@ -244,7 +248,14 @@ pub struct CommandError {
     pub why: String,
 }
 
-fn check(key: &str, field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, CommandError> {
+fn check(
+    key: &str,
+    field: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<f64, CommandError> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(v)
     } else {
@@ -288,7 +299,13 @@ impl DriverCommandV1 {
 
     /// The bus command for this remote command, with `torque_scale` (1 while fresh, fading to
     /// 0 after a timeout) applied to the steering torque and the external request.
-    pub fn to_bus(&self, torque_scale: f64, rx_time_ns: u64, link_lost: bool, alive: u8) -> DriverCommand {
+    pub fn to_bus(
+        &self,
+        torque_scale: f64,
+        rx_time_ns: u64,
+        link_lost: bool,
+        alive: u8,
+    ) -> DriverCommand {
         let speed = self.vehicle_speed_m_s;
         let friction = self.road_friction;
         DriverCommand {
@@ -410,7 +427,11 @@ mod tests {
         let b = c.to_bus(1.0, 7, false, 3);
         assert_eq!(b.steering_torque, -2.5);
         assert_eq!(
-            (b.speed_override_valid, b.road_friction_valid, b.external_enable),
+            (
+                b.speed_override_valid,
+                b.road_friction_valid,
+                b.external_enable
+            ),
             (0, 0, 0)
         );
         assert_eq!((b.road_friction, b.rx_time_ns, b.alive), (1.0, 7, 3));
@@ -436,16 +457,30 @@ mod tests {
     #[test]
     fn bad_commands_are_refused_naming_key_field_and_range() {
         for (json, what) in [
-            (r#"{"steering_torque_nm": 80}"#, "`steering_torque_nm` = 80 is outside [-50, 50] N m"),
-            (r#"{"steering_torque_nm": 1, "vehicle_speed_m_s": -1}"#, "`vehicle_speed_m_s` = -1"),
-            (r#"{"steering_torque_nm": 1, "road_friction": 0}"#, "`road_friction` = 0"),
-            (r#"{"steering_torque_nm": 1, "external_request_nm": 11}"#, "`external_request_nm`"),
+            (
+                r#"{"steering_torque_nm": 80}"#,
+                "`steering_torque_nm` = 80 is outside [-50, 50] N m",
+            ),
+            (
+                r#"{"steering_torque_nm": 1, "vehicle_speed_m_s": -1}"#,
+                "`vehicle_speed_m_s` = -1",
+            ),
+            (
+                r#"{"steering_torque_nm": 1, "road_friction": 0}"#,
+                "`road_friction` = 0",
+            ),
+            (
+                r#"{"steering_torque_nm": 1, "external_request_nm": 11}"#,
+                "`external_request_nm`",
+            ),
             (r#"{"torque": 1}"#, "unknown field `torque`"),
             (r#"{}"#, "missing field `steering_torque_nm`"),
             (r#"{"steering_torque_nm": NaN}"#, "not a v1 driver command"),
             ("1.5", "not a v1 driver command"),
         ] {
-            let e = DriverCommandV1::decode(KEY, json.as_bytes()).unwrap_err().to_string();
+            let e = DriverCommandV1::decode(KEY, json.as_bytes())
+                .unwrap_err()
+                .to_string();
             assert!(e.starts_with(KEY), "{e}");
             assert!(e.contains(what), "{json}: {e}");
         }
@@ -461,10 +496,15 @@ mod tests {
         for (json, what) in [
             (r#"{"epas.rack.mass": 30}"#, "cannot be changed live"),
             (r#"{}"#, "0 changes"),
-            (r#"{"controller.assist_gain_scale": "x"}"#, "not a v1 parameter change"),
+            (
+                r#"{"controller.assist_gain_scale": "x"}"#,
+                "not a v1 parameter change",
+            ),
             (r#"[1]"#, "not a v1 parameter change"),
         ] {
-            let e = ParamChangeV1::decode(k, json.as_bytes()).unwrap_err().to_string();
+            let e = ParamChangeV1::decode(k, json.as_bytes())
+                .unwrap_err()
+                .to_string();
             assert!(e.starts_with(k) && e.contains(what), "{json}: {e}");
         }
     }
@@ -505,7 +545,12 @@ mod tests {
         };
         let s = EpasStateV1::from_bus(&p, 99);
         let text = serde_json::to_string(&s).unwrap();
-        for f in ["\"swa_rad\"", "\"rack_force_n\"", "\"torsion_bar_torque_nm\"", "\"publish_mono_ns\":99"] {
+        for f in [
+            "\"swa_rad\"",
+            "\"rack_force_n\"",
+            "\"torsion_bar_torque_nm\"",
+            "\"publish_mono_ns\":99",
+        ] {
             assert!(text.contains(f), "{text}");
         }
         let back: EpasStateV1 = serde_json::from_str(&text).unwrap();

@@ -48,7 +48,8 @@ impl SessionConfig {
         };
         let v = value.map(str::trim).filter(|v| !v.is_empty());
         if let Some(path) = v.filter(|v| looks_like_file(v)) {
-            let config = Config::from_file(path).map_err(|e| err(format!("zenoh config file: {e}")))?;
+            let config =
+                Config::from_file(path).map_err(|e| err(format!("zenoh config file: {e}")))?;
             return Ok(Self {
                 config,
                 words: format!("zenoh config file {path}"),
@@ -112,7 +113,10 @@ mod tests {
     #[test]
     fn the_flag_alone_listens_on_loopback_with_scouting_off() {
         let s = SessionConfig::resolve(None).unwrap();
-        assert_eq!(get(&s.config, "listen/endpoints"), r#"["tcp/127.0.0.1:7447"]"#);
+        assert_eq!(
+            get(&s.config, "listen/endpoints"),
+            r#"["tcp/127.0.0.1:7447"]"#
+        );
         assert_eq!(get(&s.config, "connect/endpoints"), "[]");
         assert_eq!(get(&s.config, "scouting/multicast/enabled"), "false");
         assert_eq!(get(&s.config, "mode"), r#""peer""#);
@@ -121,10 +125,16 @@ mod tests {
 
     #[test]
     fn endpoints_listen_bare_or_named_and_connect() {
-        let s = SessionConfig::resolve(Some("tcp/127.0.0.1:7450, connect=tcp/127.0.0.1:7451"))
-            .unwrap();
-        assert_eq!(get(&s.config, "listen/endpoints"), r#"["tcp/127.0.0.1:7450"]"#);
-        assert_eq!(get(&s.config, "connect/endpoints"), r#"["tcp/127.0.0.1:7451"]"#);
+        let s =
+            SessionConfig::resolve(Some("tcp/127.0.0.1:7450, connect=tcp/127.0.0.1:7451")).unwrap();
+        assert_eq!(
+            get(&s.config, "listen/endpoints"),
+            r#"["tcp/127.0.0.1:7450"]"#
+        );
+        assert_eq!(
+            get(&s.config, "connect/endpoints"),
+            r#"["tcp/127.0.0.1:7451"]"#
+        );
         assert_eq!(get(&s.config, "scouting/multicast/enabled"), "false");
     }
 
@@ -138,7 +148,10 @@ mod tests {
         )
         .unwrap();
         let s = SessionConfig::resolve(f.to_str()).unwrap();
-        assert_eq!(get(&s.config, "listen/endpoints"), r#"["tcp/127.0.0.1:7460"]"#);
+        assert_eq!(
+            get(&s.config, "listen/endpoints"),
+            r#"["tcp/127.0.0.1:7460"]"#
+        );
         assert!(s.words.contains("z.json5"), "{}", s.words);
     }
 

@@ -15,11 +15,11 @@ use crate::config::SessionConfig;
 use crate::keys::{Keys, PrefixError};
 use crate::remote_driver::RemoteDriver;
 use crate::tuning::TuningForwarder;
-use rt_core::config::PlantConfig;
 use rt_core::bus::{
     Bus, BusError, BusReader, BusWriter, ChassisStatePayload, DriverCommand, EpasStatePayload,
     PlantStatusPayload,
 };
+use rt_core::config::PlantConfig;
 use rt_core::runtime::timer::monotonic_now_ns;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -408,7 +408,11 @@ impl Worker {
             } else {
                 self.report.param_changes_rejected += 1;
                 let why = r.error.clone().unwrap_or_default();
-                self.reject(format!("{}: request {}: {why}", self.keys.param_command(), r.request));
+                self.reject(format!(
+                    "{}: request {}: {why}",
+                    self.keys.param_command(),
+                    r.request
+                ));
             }
             Self::put(&mut self.report, &self.param_result_p, &r);
         }

@@ -93,10 +93,7 @@ mod tests {
         assert_eq!(k.driver_command(), "steerplant/steerplant/v1/cmd/driver");
         assert_eq!(k.param_command(), "steerplant/steerplant/v1/cmd/param");
         assert_eq!(k.param_result(), "steerplant/steerplant/v1/param_result");
-        assert_eq!(
-            Keys::new("rig/a").unwrap().base(),
-            "steerplant/rig/a/v1"
-        );
+        assert_eq!(Keys::new("rig/a").unwrap().base(), "steerplant/rig/a/v1");
     }
 
     #[test]

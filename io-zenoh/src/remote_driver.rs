@@ -94,7 +94,10 @@ mod tests {
     fn nothing_received_is_zero_torque_with_the_link_lost() {
         let mut d = RemoteDriver::default();
         let c = d.command(5 * MS);
-        assert_eq!((c.steering_torque, c.link_lost, c.road_friction), (0.0, 1, 1.0));
+        assert_eq!(
+            (c.steering_torque, c.link_lost, c.road_friction),
+            (0.0, 1, 1.0)
+        );
         assert_eq!(d.state(5 * MS), RemoteDriverState::Waiting);
         assert_eq!(d.link_lost_events(), 0);
     }
@@ -106,12 +109,19 @@ mod tests {
         d.on_command(torque(4.0), t0);
         for dt in [0, 50 * MS, COMMAND_TIMEOUT_NS] {
             let c = d.command(t0 + dt);
-            assert_eq!((c.steering_torque, c.link_lost, c.external_enable), (4.0, 0, 1));
+            assert_eq!(
+                (c.steering_torque, c.link_lost, c.external_enable),
+                (4.0, 0, 1)
+            );
             assert_eq!(c.rx_time_ns, t0);
         }
         // Half-way through the fade: half the torque, link lost, external request off.
         let c = d.command(t0 + COMMAND_TIMEOUT_NS + FADE_NS / 2);
-        assert!((c.steering_torque - 2.0).abs() < 1e-12, "{}", c.steering_torque);
+        assert!(
+            (c.steering_torque - 2.0).abs() < 1e-12,
+            "{}",
+            c.steering_torque
+        );
         assert_eq!((c.link_lost, c.external_enable), (1, 0));
         for dt in [FADE_NS, 10 * FADE_NS, 1_000_000 * MS] {
             assert_eq!(d.command(t0 + COMMAND_TIMEOUT_NS + dt).steering_torque, 0.0);
