@@ -10,6 +10,11 @@ Drive it (the plant runs with `--zenoh --zenoh-accept-commands`): +3 N m for 1.5
 
     python3 examples/python/zenoh_client.py --torque-profile 3:1.5,-3:1.5 --duration 5
 
+Change live parameters (also needs --zenoh-accept-commands): each --param is one request, a
+JSON map of tunable keys to values, sent in order; the plant's answers are printed:
+
+    python3 examples/python/zenoh_client.py --param '{"controller.assist_gain_scale": 1.3}'
+
 Keys and payloads: docs/zenoh.md. Prints the SWA it saw per phase and the gateway's
 publish-to-receive latency (both ends on CLOCK_MONOTONIC, so only meaningful on one host).
 """
@@ -51,6 +56,7 @@ def main():
     ap.add_argument("--duration", type=float, default=5.0, help="seconds to listen after the first sample")
     ap.add_argument("--torque-profile", help="TORQUE_NM:SECONDS,... to send as driver commands")
     ap.add_argument("--rate", type=float, default=50.0, help="command rate, Hz")
+    ap.add_argument("--param", action="append", default=[], help="a parameter change request (JSON map)")
     ap.add_argument("--out", help="write the samples and figures here (JSON)")
     a = ap.parse_args()
 
@@ -62,7 +68,7 @@ def main():
     session = zenoh.open(conf)
 
     lock = threading.Lock()
-    epas, statuses, latency_ns = [], [], []
+    epas, statuses, latency_ns, param_results = [], [], [], []
     first = threading.Event()
     phase = [-1]  # index of the profile phase being sent (-1 before, len after)
 
@@ -79,14 +85,24 @@ def main():
         with lock:
             statuses.append([now_ns(), phase[0], s["gateway"], s["faults"]])
 
+    def on_param_result(sample):
+        with lock:
+            param_results.append(json.loads(sample.payload.to_bytes()))
+
     subs = [
         session.declare_subscriber(f"{base}/state/epas", on_epas),
         session.declare_subscriber(f"{base}/status", on_status),
+        session.declare_subscriber(f"{base}/param_result", on_param_result),
     ]
     if not first.wait(10.0):
         raise SystemExit(f"no sample on {base}/state/epas within 10 s via {a.connect}")
 
     t0 = time.monotonic()
+    if a.param:
+        pp = session.declare_publisher(f"{base}/cmd/param", encoding=zenoh.Encoding.APPLICATION_JSON)
+        for request in a.param:
+            pp.put(request)
+            time.sleep(0.3)
     profile = parse_profile(a.torque_profile)
     if profile:
         pub = session.declare_publisher(f"{base}/cmd/driver", encoding=zenoh.Encoding.APPLICATION_JSON)
@@ -116,6 +132,8 @@ def main():
             if swa:
                 name = "before" if k < 0 else ("after" if k == len(profile) else f"{profile[k][0]:+g} N m")
                 print(f"  {name}: SWA {min(swa):+.4f} .. {max(swa):+.4f} rad over {len(swa)} samples")
+        for r in param_results:
+            print(f"  parameter request {r['request']}: " + ("applied at step %s: %s" % (r["applied_step"], r["changes"]) if r["applied"] else f"refused: {r['error']}"))
         if a.out:
             with open(a.out, "w") as f:
                 json.dump(
@@ -123,6 +141,7 @@ def main():
                         "epas": epas,
                         "status": statuses,
                         "profile": profile,
+                        "param_results": param_results,
                         "latency_ns": {"p50": p50, "p99": p99, "count": len(lat)},
                     },
                     f,

@@ -11,7 +11,10 @@
 //!   zero by itself (100 ms timeout, 100 ms fade) and the status says the remote driver is
 //!   lost. A second Python process reads the blackboards with iceoryx2: it sees the gateway's
 //!   driver commands (+-3 N m, a fade through values in between, then zero with link-lost) and,
-//!   for every EPAS step both paths saw, the same SWA bit for bit.
+//!   for every EPAS step both paths saw, the same SWA bit for bit. Before the torques the peer
+//!   changes `controller.assist_gain_scale` to 1.3 (applied: the plant's answer on
+//!   `param_result`, the run's recorded live change) and then to 9 (outside the configuration's
+//!   0..2: refused by the gateway with the configuration's message, nothing sent to the plant).
 //! - Commands not accepted (the default): a torque put by a peer never reaches the bus.
 //!
 //! Needs steerplant built with the `zenoh` feature (`cargo test --workspace` has it through
@@ -158,6 +161,10 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
             s("3:3,-3:3"),
             s("--duration"),
             s("8"),
+            s("--param"),
+            s(r#"{"controller.assist_gain_scale": 1.3}"#),
+            s("--param"),
+            s(r#"{"controller.assist_gain_scale": 9}"#),
             s("--out"),
             zout.to_str().unwrap().into(),
         ],
@@ -205,6 +212,31 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     assert_eq!(last_status["remote_driver"], "lost", "{last_status}");
     assert_eq!(last_status["link_lost_events"], 1, "{last_status}");
     assert_eq!(last_status["driver_commands_rejected"], 0, "{last_status}");
+    // Parameter changes: one applied by the plant, one refused by the gateway.
+    let results = z["param_results"].as_array().unwrap();
+    assert_eq!(results.len(), 1, "{results:?}");
+    assert_eq!(results[0]["applied"], true, "{}", results[0]);
+    let change = &results[0]["changes"][0];
+    assert_eq!(
+        (change["key"].as_str(), f(&change["from"]), f(&change["to"])),
+        (Some("controller.assist_gain_scale"), 1.0, 1.3),
+        "{change}"
+    );
+    assert_eq!(
+        (
+            last_status["param_changes_accepted"].as_u64(),
+            last_status["param_changes_rejected"].as_u64()
+        ),
+        (Some(1), Some(1)),
+        "{last_status}"
+    );
+    let why = last_status["last_rejection"].as_str().unwrap();
+    assert!(
+        why.contains("cmd/param")
+            && why.contains("controller.assist_gain_scale")
+            && why.contains("allowed"),
+        "{why}"
+    );
     let lat = &z["latency_ns"];
     eprintln!(
         "publish-to-receive latency: p50 {} ns, p99 {} ns",
@@ -273,6 +305,16 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     assert_eq!(g["driver_commands_rejected"], 0, "{g}");
     assert_eq!(g["put_errors"], 0, "{g}");
     assert_eq!(r["driver"], "bus", "the gateway is the driver source");
+    let live = r["tuning_changes"].as_array().unwrap();
+    assert_eq!(live.len(), 1, "{live:?}");
+    assert_eq!(
+        (live[0]["key"].as_str(), f(&live[0]["new"])),
+        (Some("controller.assist_gain_scale"), 1.3)
+    );
+    assert_eq!(
+        live[0]["step"], results[0]["applied_step"],
+        "the step the plant acknowledged"
+    );
 }
 
 #[test]
