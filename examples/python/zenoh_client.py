@@ -77,7 +77,7 @@ def main():
         s = json.loads(sample.payload.to_bytes())
         with lock:
             latency_ns.append(rx - s["publish_mono_ns"])
-            epas.append([rx, s["step"], s["swa_rad"], s["torsion_bar_torque_nm"], phase[0]])
+            epas.append([rx, s["step"], s["swa_rad"], s["torsion_bar_torque_nm"], phase[0], s["swa_rate_rad_s"]])
         first.set()
 
     def on_status(sample):

@@ -3,8 +3,9 @@
 //! examples/python/.
 //!
 //! - Commands accepted: a Python zenoh peer drives `steerplant run --zenoh
-//!   --zenoh-accept-commands` with +3 N m for 3 s, then -3 N m for 3 s, then stops. Physical
-//!   oracle: with the handwheel at rest (the last second of a phase) the torsion bar carries the
+//!   --zenoh-accept-commands` with +3 N m for 4 s, then -3 N m for 4 s, then stops. Physical
+//!   oracle: with the handwheel at rest (SWA rate under 5 mrad/s in the second half of a phase)
+//!   the torsion bar carries the
 //!   driver's torque up to the column's static friction (epas.column_friction.static_level,
 //!   0.4 N m), so its torque (received over zenoh) is the commanded one within that, and the
 //!   SWA takes the torque's sign. After the stream stops the plant's driver torque fades to
@@ -125,7 +126,7 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     let run_json = dir.join("run.json");
     let p = plant(&[
         "--duration",
-        "13s",
+        "17s",
         "--bus-prefix",
         &prefix,
         "--out",
@@ -145,7 +146,7 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
             s("--prefix"),
             prefix.clone(),
             s("--duration"),
-            s("11"),
+            s("15"),
             s("--out"),
             iout.to_str().unwrap().into(),
         ],
@@ -158,9 +159,9 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
             s("--prefix"),
             prefix.clone(),
             s("--torque-profile"),
-            s("3:3,-3:3"),
+            s("3:4,-3:4"),
             s("--duration"),
-            s("8"),
+            s("11"),
             s("--param"),
             s(r#"{"controller.assist_gain_scale": 1.3}"#),
             s("--param"),
@@ -175,7 +176,8 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
 
     let z = json(&zout);
     let epas = z["epas"].as_array().unwrap();
-    // [rx_ns, step, swa, torsion_bar_torque, phase]; phase 0: +3 N m, 1: -3 N m, 2: stopped.
+    // [rx_ns, step, swa, torsion_bar_torque, phase, swa_rate]; phase 0: +3 N m, 1: -3 N m, 2:
+    // stopped.
     let phase = |k: i64| -> Vec<&Vec<serde_json::Value>> {
         epas.iter()
             .map(|e| e.as_array().unwrap())
@@ -187,10 +189,19 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     let mut swa_mean = [0.0; 2];
     for (k, torque) in [(0, 3.0), (1, -3.0)] {
         let samples = phase(k);
-        assert!(samples.len() > 200, "phase {k}: {} samples", samples.len());
-        // The last third of the 3 s phase: the handwheel at rest.
-        let settled = &samples[samples.len() * 2 / 3..];
-        for e in settled {
+        assert!(samples.len() > 300, "phase {k}: {} samples", samples.len());
+        // The second half of the 4 s phase, where the handwheel is at rest (with the higher
+        // assist the -3 N m swing settles after about 2.5 s).
+        let settled: Vec<_> = samples[samples.len() / 2..]
+            .iter()
+            .filter(|e| f(&e[5]).abs() < 0.005)
+            .collect();
+        assert!(
+            settled.len() > 50,
+            "phase {k}: {} samples at rest",
+            settled.len()
+        );
+        for e in &settled {
             let tbt = f(&e[3]);
             assert!(
                 (tbt - torque).abs() <= friction,
