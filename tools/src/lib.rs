@@ -5,3 +5,4 @@ pub mod can_link;
 pub mod chassis_slot;
 pub mod duration;
 pub mod error_text;
+pub mod zenoh_link;
