@@ -147,6 +147,11 @@ fn step_cost_and_allocations(config: &PlantConfig, path: &Path, fmi: &str) {
     );
     assert!(alloc::is_installed());
     assert_eq!(allocs, 0, "the importer allocates in a step");
+    // In real time a doStep over the deadline is a stale step; the FMU itself went on.
+    fmu.set_step_deadline(Some(0));
+    assert_eq!(fmu.step(&input(N), DT2), Err(StepFault::Overran));
+    fmu.set_step_deadline(None);
+    assert!(fmu.step(&input(N + 1), DT2).is_ok());
 }
 
 type Record = (u64, u64, u64);
@@ -190,7 +195,7 @@ fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
             let mut setup = PlantSetup::new(fmu_config(&path), sine.clone());
             setup.coupling = Coupling::ZeroOrderHold;
             setup.bus_prefix = format!("sp-test-{}-slot{fmi}-{attempt}", std::process::id());
-            setup.chassis_factory = io_fmi::import::chassis_factory();
+            setup.chassis_factory = io_fmi::import::chassis_factory_rt();
             let mut opts = PlantRunOptions::new(setup, Duration::from_secs(2));
             let (obs, rx) = recorder(10_000);
             opts.observer = Some(obs);
@@ -320,6 +325,21 @@ fn a_pythonfmu_chassis_fills_the_slot() {
         // Outputs the FMU does not have are zero.
         assert_eq!(step.output.yaw_rate, 0.0);
     }
+    let t = Instant::now();
+    for _ in 0..200 {
+        let input = SlotInput {
+            rack_velocity: 0.01,
+            rack_position: 0.001,
+            vehicle_speed: 20.0,
+            road_friction: 1.0,
+        };
+        fmu.step(&input, DT2).unwrap();
+    }
+    eprintln!(
+        "PythonFMU rack spring: {:.1} us per step (mean of 200; longest doStep {:.1} us)",
+        t.elapsed().as_secs_f64() * 1e6 / 200.0,
+        fmu.max_step_ns as f64 / 1e3
+    );
     let bad = |speed: f64| SlotInput {
         rack_velocity: 0.0,
         rack_position: 0.0,

@@ -8,7 +8,7 @@
 //! the chassis loop turns real-time. A macro step sets the inputs, calls doStep(t, dt) and reads
 //! the outputs: no allocation in this wrapper; what the FMU itself does inside its calls is
 //! its own (the counting allocator does not see a foreign library's malloc). A doStep that
-//! fails, a non-finite output, or a doStep longer than the chassis period is a stale chassis
+//! fails, a non-finite output, or (in real time) a doStep longer than the chassis period is a stale chassis
 //! step ([`StepFault`]); after a failed doStep the instance is not called again (FMI: an
 //! instance that returned Error or Discard from doStep cannot continue).
 //!
@@ -32,20 +32,36 @@ use std::path::{Path, PathBuf};
 
 pub use crate::layout::FmiVersion;
 
-/// The factory the tools pass to rt-core: the native chassis or an FMU, per `runtime.chassis`.
+/// The factory offline runs use (`sim`, `paper`): the native chassis or an FMU, per
+/// `runtime.chassis`; no deadline on the FMU's steps (an offline run does not depend on the
+/// wall clock).
 pub fn chassis_factory() -> ChassisFactory {
+    factory(false)
+}
+
+/// The factory of the real-time chassis loop (`run`, `soak`): as [`chassis_factory`], and a
+/// doStep longer than the chassis period is a stale step ([`StepFault::Overran`]).
+pub fn chassis_factory_rt() -> ChassisFactory {
+    factory(true)
+}
+
+fn factory(deadline: bool) -> ChassisFactory {
     ChassisFactory::new(
-        |config: &PlantConfig| match config.runtime.chassis_provider() {
+        move |config: &PlantConfig| match config.runtime.chassis_provider() {
             ChassisProvider::Native => Ok(Box::new(native_model(config)) as Box<dyn ChassisModel>),
             ChassisProvider::Fmu(path) => {
                 let dt = config.runtime.chassis_period_us as f64 * 1e-6;
-                Ok(Box::new(FmuChassis::load(&path, dt)?) as Box<dyn ChassisModel>)
+                let mut fmu = FmuChassis::load(&path, dt)?;
+                if deadline {
+                    fmu.set_step_deadline(Some(config.runtime.chassis_period_ns()));
+                }
+                Ok(Box::new(fmu) as Box<dyn ChassisModel>)
             }
-            ChassisProvider::Can => Err(
-                "runtime.chassis = `can`: the chassis state comes over CAN from the simulator, \
-             no chassis model runs in this process"
-                    .into(),
-            ),
+            ChassisProvider::Can => {
+                Err("runtime.chassis = `can`: the chassis state comes over CAN \
+                                     from the simulator, no chassis model runs in this process"
+                    .into())
+            }
         },
     )
 }
@@ -218,9 +234,9 @@ pub struct FmuChassis {
     out_vr: [u32; OUTPUTS.len()],
     out_slot: [usize; OUTPUTS.len()],
     n_out: usize,
-    /// Communication step, s, and the doStep time budget (the chassis period), ns.
+    /// Communication step, s, and the doStep time budget, ns (none: no deadline).
     dt: f64,
-    budget_ns: u64,
+    budget_ns: Option<u64>,
     steps: u64,
     output: ChassisOutput,
     broken: bool,
@@ -306,7 +322,7 @@ impl FmuChassis {
             out_slot,
             n_out,
             dt,
-            budget_ns: (dt * 1e9) as u64,
+            budget_ns: None,
             steps: 0,
             output: ChassisOutput::default(),
             broken: false,
@@ -316,6 +332,12 @@ impl FmuChassis {
             .and_then(|()| fmu.initialise())
             .map_err(|e| format!("{origin}: {e}"))?;
         Ok(fmu)
+    }
+
+    /// A doStep longer than `ns` (the chassis period in real time) makes its step stale
+    /// ([`StepFault::Overran`]); `None` (the default, offline): no deadline.
+    pub fn set_step_deadline(&mut self, ns: Option<u64>) {
+        self.budget_ns = ns;
     }
 
     /// What reports say about it.
@@ -504,7 +526,7 @@ impl ChassisModel for FmuChassis {
             return Err(StepFault::NonFinite);
         }
         self.output = out;
-        if elapsed > self.budget_ns {
+        if self.budget_ns.is_some_and(|b| elapsed > b) {
             return Err(StepFault::Overran);
         }
         Ok(SlotStep {

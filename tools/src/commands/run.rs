@@ -430,7 +430,7 @@ pub fn setup_from_args(config: &PlantConfig, args: &RunArgs, can: bool) -> Resul
     chassis_slot::apply(&mut config, args.chassis.as_deref())?;
     chassis_slot::check(&config)?;
     let mut setup = PlantSetup::new(config, scenario);
-    setup.chassis_factory = io_fmi::import::chassis_factory();
+    setup.chassis_factory = io_fmi::import::chassis_factory_rt();
     if let Some(c) = &args.coupling {
         setup.coupling = Coupling::from_name(c).ok_or_else(|| {
             anyhow!(

@@ -415,7 +415,7 @@ pub fn run(config: &PlantConfig, opts: &SoakOptions) -> Result<SoakOutcome> {
     );
     setup.driver = DriverMode::Bus;
     setup.bus_prefix = format!("{}/soak{}", rt.bus_prefix, std::process::id());
-    setup.chassis_factory = io_fmi::import::chassis_factory();
+    setup.chassis_factory = io_fmi::import::chassis_factory_rt();
 
     // The monitor's history covers the longest reference-to-check span, with margin.
     let span = opts
