@@ -33,7 +33,7 @@ fn float(v: f64) -> String {
 fn start(kind: ModelKind, var: &Variable) -> Option<String> {
     match var.binding {
         Binding::Time | Binding::Output(_) => None,
-        Binding::Input(_) => Some("0.0".into()),
+        Binding::Input(i) => Some(float(kind.inputs()[i].start)),
         Binding::Param { index, element } => {
             let p = &params(kind)[index];
             Some(match (&p.default, element) {

@@ -78,7 +78,7 @@ impl Instance {
                 phase: Phase::Instantiated,
                 start_time: 0.0,
                 ticks: 0,
-                inputs: vec![0.0; kind.inputs().len()],
+                inputs: kind.inputs().iter().map(|p| p.start).collect(),
                 params: params::defaults(kind),
                 sim: None,
             },

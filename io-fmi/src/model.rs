@@ -29,6 +29,8 @@ pub struct Port {
     /// SI unit in the FMI spelling (`N.m`, `m/s2`).
     pub unit: &'static str,
     pub description: &'static str,
+    /// Start value of an input (outputs: unused).
+    pub start: f64,
 }
 
 const fn port(name: &'static str, unit: &'static str, description: &'static str) -> Port {
@@ -36,6 +38,7 @@ const fn port(name: &'static str, unit: &'static str, description: &'static str)
         name,
         unit,
         description,
+        start: 0.0,
     }
 }
 
@@ -79,7 +82,7 @@ const EPAS_OUTPUTS: [Port; 6] = [
     ),
 ];
 
-const CHASSIS_INPUTS: [Port; 3] = [
+const CHASSIS_INPUTS: [Port; 4] = [
     port(
         "rack_position",
         "m",
@@ -91,6 +94,12 @@ const CHASSIS_INPUTS: [Port; 3] = [
         "EPAS rack velocity, held over the step",
     ),
     port("vehicle_speed", "m/s", "Longitudinal vehicle speed"),
+    Port {
+        name: "road_friction",
+        unit: "",
+        description: "Road friction: scale on every tyre's friction coefficient, 1 = the configured road (clamped to 0.05..1.5)",
+        start: 1.0,
+    },
 ];
 
 const CHASSIS_OUTPUTS: [Port; 4] = [
