@@ -384,8 +384,19 @@ fn plant_rt_chassis_stop_holds_force_raises_and_clears_staleness() {
         fresh() >= f2 + 20
     });
     assert!(!faulted());
-    assert_eq!(ec.stale_fault_raised.load(Ordering::Relaxed), 1);
-    assert_eq!(ec.stale_fault_cleared.load(Ordering::Relaxed), 1);
+    let raised = ec.stale_fault_raised.load(Ordering::Relaxed);
+    assert_eq!(
+        ec.stale_fault_cleared.load(Ordering::Relaxed),
+        raised,
+        "every raise cleared"
+    );
+    // Once for the stop. A platform stall past the staleness limit after the rejoin raises it
+    // again (seen on this VM under load): allowed only when a loop saw that stall.
+    let stalled = cc2.overruns.load(Ordering::Relaxed) + ec.overruns.load(Ordering::Relaxed) > 0;
+    assert!(
+        raised == 1 || (raised > 1 && stalled),
+        "staleness raised {raised} times without a platform stall"
+    );
     assert!(
         cc2.first_step.load(Ordering::Relaxed) == start.first_step
             && cc2.macro_steps.load(Ordering::Relaxed) >= 20
