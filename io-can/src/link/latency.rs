@@ -254,7 +254,10 @@ fn write_logs(
     spares: [SyncSender<Box<Histogram<u64>>>; 2],
     publish: Option<(String, Arc<LinkLive>)>,
 ) -> io::Result<[SeriesLog; 2]> {
-    let mut publisher = publish.and_then(|(prefix, live)| StatsPublisher::open(&prefix, live));
+    // Opened at the first interval, not at start: the link's start-up (and a short link's
+    // whole life) stays as it was, without the node set-up competing for the CPU.
+    let mut publish = publish;
+    let mut publisher: Option<StatsPublisher> = None;
     let base_mono = crate::frame::monotonic_ns();
     let base_wall = SystemTime::now();
     let mut totals = [new_histogram(), new_histogram()];
@@ -277,6 +280,9 @@ fn write_logs(
             match full.try_recv() {
                 Ok(mut iv) => {
                     let i = iv.series.index();
+                    if let Some((prefix, live)) = publish.take() {
+                        publisher = StatsPublisher::open(&prefix, live);
+                    }
                     if let Some(p) = publisher.as_mut() {
                         p.take(&iv);
                     }
