@@ -840,7 +840,9 @@ impl<T: Transport> DriveEmulator<T> {
                 }
             }
             if let Some(vm) = vehicle.as_mut() {
-                let stepped = vm.tick(s.speed_mps.unwrap_or(0.0)).is_some();
+                // The simulator's road: the friction profile it sends, else the configured one.
+                let mu = self.cfg.friction.as_ref().map_or(1.0, |p| p.at(ts));
+                let stepped = vm.tick(s.speed_mps.unwrap_or(0.0), mu).is_some();
                 let now = monotonic_ns();
                 let due = stepped || now >= last_rack_load_ns.saturating_add(keepalive_ns);
                 if due && !self.faults.rack_load_paused() {

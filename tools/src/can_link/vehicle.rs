@@ -81,9 +81,10 @@ impl VehicleModel {
         }
     }
 
-    /// One emulator tick after its frames: steps when due, at `speed` (m/s). Returns the new
-    /// force (N) when it stepped.
-    pub fn tick(&mut self, speed: f64) -> Option<f64> {
+    /// One emulator tick after its frames: steps when due, at `speed` (m/s) on a road of
+    /// friction scale `road_friction` (-, 1 = the configured road). Returns the new force (N)
+    /// when it stepped.
+    pub fn tick(&mut self, speed: f64, road_friction: f64) -> Option<f64> {
         let (x, v) = if self.last_macro.is_some() {
             let b = self.boundary.take()?;
             // Steps missed between boundaries: the plant's chassis steps on regardless, the
@@ -99,9 +100,8 @@ impl VehicleModel {
             self.ticks = 0;
             self.newest
         };
-        // The simulator's own road: the configured (dry) friction. The native model never
-        // fails a step; were it to, the previous force stands.
-        if let Ok((out, _energy)) = self.stepper.macro_step(v, x, speed, 1.0) {
+        // The native model never fails a step; were it to, the previous force stands.
+        if let Ok((out, _energy)) = self.stepper.macro_step(v, x, speed, road_friction) {
             self.force = out.tie_rod_force;
         }
         self.steps += 1;
@@ -191,26 +191,26 @@ mod tests {
     fn vehicle_steps_once_per_plant_chassis_step_and_counts_missed_ones() {
         let config = PlantConfig::embedded_default();
         let mut v = VehicleModel::new(&config, Coupling::ZeroOrderHold, 1e-3);
-        assert_eq!(v.tick(20.0), None, "nothing received");
+        assert_eq!(v.tick(20.0, 1.0), None, "nothing received");
         v.on_rack_state(0.0, 0.0, Some(0));
         v.on_rack_state(0.0, 0.0, Some(0));
-        assert!(v.tick(20.0).is_some());
-        assert_eq!(v.tick(20.0), None, "same chassis step");
+        assert!(v.tick(20.0, 1.0).is_some());
+        assert_eq!(v.tick(20.0, 1.0), None, "same chassis step");
         // A left rack displacement: the road pushes back, positive force (opposing it).
         v.on_rack_state(0.005, 0.05, Some(1));
         v.on_rack_state(0.0051, 0.05, Some(1));
-        let f = v.tick(20.0).unwrap();
+        let f = v.tick(20.0, 1.0).unwrap();
         assert!(f > 0.0, "{f}");
         // Two boundary frames lost: 1 -> 4 is three steps, one computed, two missed.
         v.on_rack_state(0.006, 0.0, Some(4));
-        assert!(v.tick(20.0).is_some());
+        assert!(v.tick(20.0, 1.0).is_some());
         assert_eq!(v.stats().steps, 3);
         assert_eq!(v.stats().missed, 2);
         // Wrap-around 15 -> 0 is one step.
         v.on_rack_state(0.006, 0.0, Some(15));
-        v.tick(20.0);
+        v.tick(20.0, 1.0);
         v.on_rack_state(0.006, 0.0, Some(0));
-        v.tick(20.0);
+        v.tick(20.0, 1.0);
         assert_eq!(v.stats().missed, 2 + 10);
     }
 }
