@@ -325,9 +325,7 @@ impl Worker {
         }
         self.report.link_lost_events = self.remote.link_lost_events();
         // Waits for a submit in flight, then the last answers.
-        if let Some(t) = self.tuning.take() {
-            drop(t);
-        }
+        drop(self.tuning.take());
         let report = self.report.clone();
         let _ = self.session.close().wait();
         report

@@ -7,8 +7,10 @@
 
 use crate::codec::{ParamChangeV1, ParamResultV1};
 use rt_core::config::PlantConfig;
-use rt_core::runtime::tuning::{source, validate_changes, ParamChange, TuningClient};
-use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use rt_core::runtime::tuning::{
+    source, validate_changes, ParamChange, TuningAck, TuningClient, TuningError,
+};
+use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -69,10 +71,7 @@ impl TuningForwarder {
 
     /// A result that came back, if any.
     pub fn try_result(&self) -> Option<ParamResultV1> {
-        match self.results.try_recv() {
-            Ok(r) => Some(r),
-            Err(TryRecvError::Empty | TryRecvError::Disconnected) => None,
-        }
+        self.results.try_recv().ok()
     }
 }
 
@@ -86,17 +85,27 @@ impl Drop for TuningForwarder {
     }
 }
 
+/// Connects at the first request (the plant runs by then), then submits.
+fn submit(
+    client: &mut Option<TuningClient>,
+    prefix: &str,
+    node: &str,
+    changes: &[ParamChange],
+) -> Result<TuningAck, TuningError> {
+    if client.is_none() {
+        *client = Some(TuningClient::connect(prefix, node, source::ZENOH)?);
+    }
+    client.as_mut().map_or_else(
+        || Err(TuningError::NoPlant(prefix.into())),
+        |c| c.submit(changes, ACK_TIMEOUT),
+    )
+}
+
 fn forward(prefix: &str, requests: &Receiver<Request>, results: &Sender<ParamResultV1>) {
     let node = format!("{}-zenoh-tuning", prefix.replace('/', "-"));
     let mut client: Option<TuningClient> = None;
     for r in requests.iter() {
-        let outcome = (|| {
-            if client.is_none() {
-                client = Some(TuningClient::connect(prefix, &node, source::ZENOH)?);
-            }
-            let c = client.as_mut().expect("connected above");
-            c.submit(&r.changes, ACK_TIMEOUT)
-        })();
+        let outcome = submit(&mut client, prefix, &node, &r.changes);
         let result = match outcome {
             Ok(ack) => ParamResultV1::applied(r.id, &ack),
             Err(e) => ParamResultV1::refused(r.id, e.to_string()),
