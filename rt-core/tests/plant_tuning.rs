@@ -71,15 +71,22 @@ fn replay(
     let mut epas = EpasStepper::new(config, coupling, dt1, dt2);
     let mut chassis = ChassisStepper::new(config, coupling, dt2);
     let mut schedule = TuningSchedule::new(&epas, tuning::ramp_steps(config), changes);
-    let mut chassis_out: ChassisOutput = chassis.chassis.output();
+    let mut chassis_out: ChassisOutput = chassis.model.chassis.output();
     let mut chassis_energy = 0.0;
     let macro_steps = (scenario.duration_s / dt2).round() as usize;
     let mut out = Vec::with_capacity(macro_steps * n);
     for k in 0..macro_steps {
         epas.on_boundary(chassis_out.tie_rod_force, chassis_energy);
         let b = epas.output();
-        let (next, energy) =
-            chassis.macro_step(b.rack_velocity, b.rack_position, scenario.vehicle_speed());
+        let road_friction = scenario.road_friction(k as f64 * dt2);
+        let (next, energy) = chassis
+            .macro_step(
+                b.rack_velocity,
+                b.rack_position,
+                scenario.vehicle_speed(),
+                road_friction,
+            )
+            .expect("the native chassis never fails a step");
         chassis_energy = energy;
         for j in 0..n {
             let step = k * n + j;
