@@ -63,6 +63,8 @@ EpasState = _payload(
         ("history_vehicle_speed", c_double * HISTORY),
         ("history_rack_position", c_double * HISTORY),
         ("tick_scheduled_ns", c_uint64),
+        ("boundary_road_friction", c_double),
+        ("history_road_friction", c_double * HISTORY),
     ],
 )
 
