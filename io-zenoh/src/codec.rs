@@ -236,9 +236,9 @@ pub const MAX_DRIVER_TORQUE_NM: f64 = 50.0;
 pub const MAX_EXTERNAL_REQUEST_NM: f64 = 10.0;
 /// The plant's speed bound, m/s (360 km/h).
 pub const MAX_SPEED_M_S: f64 = 100.0;
-/// Road friction scales accepted: from a near-frictionless film to 1.5x the dry road (racing
-/// tyres on a dry track); zero would make every tyre force vanish.
-pub const ROAD_FRICTION_RANGE: (f64, f64) = (0.01, 1.5);
+/// Road friction scales accepted: the chassis' own range (`rt_core::chassis::slot`), so a
+/// remote value is refused rather than clamped there.
+pub const ROAD_FRICTION_RANGE: (f64, f64) = rt_core::chassis::slot::ROAD_FRICTION_RANGE;
 
 /// A command that was refused, with the key it came on and what was wrong.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -86,10 +86,12 @@ fn stale_model_steps_are_counted_and_the_stand_in_takes_over() {
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    ch.request_stop();
+    // The EPAS first: a chassis stopped first would leave it stale if this thread is held
+    // off between the two stops.
     epas.request_stop();
-    ch.join().unwrap();
     epas.join().unwrap();
+    ch.request_stop();
+    ch.join().unwrap();
     let c = cc.snapshot();
     let e = ec.snapshot();
     eprintln!(

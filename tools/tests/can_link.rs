@@ -708,8 +708,20 @@ fn signal(run: &PlantLoopbackRun, pick: fn(&can_link::TraceSample) -> f64) -> Ve
 
 #[test]
 fn chassis_over_can_reproduces_the_native_run() {
-    let native = plant_over_loopback("native", "native", |_| {});
-    let can = plant_over_loopback("can", "cansim", |_| {});
+    let mut native = plant_over_loopback("native", "native", |_| {});
+    let mut can = plant_over_loopback("can", "cansim", |_| {});
+    // A platform stall past the staleness limit (30 ms, seen on this VM under load) puts the
+    // stand-in rack load into one run and the two no longer compare: run the pair again once.
+    let stale = |r: &PlantLoopbackRun| r.plant.epas_plant.unwrap().stale_fault_raised;
+    if stale(&native) + stale(&can) > 0 {
+        eprintln!(
+            "a run went stale (native {}, can {}): the platform stalled; running the pair again",
+            stale(&native),
+            stale(&can)
+        );
+        native = plant_over_loopback("native", "native2", |_| {});
+        can = plant_over_loopback("can", "cansim2", |_| {});
+    }
     for (name, r) in [("native", &native), ("can", &can)] {
         eprintln!("{name}: {}\n{}", r.sim.text(), r.link.table());
         assert!(
@@ -741,8 +753,9 @@ fn chassis_over_can_reproduces_the_native_run() {
     );
     assert_eq!(can.link.bridge.crc_errors, 0);
     // Each RACK_LOAD is used at the boundary after the one it was computed from: a macro
-    // step (10 ms) old, plus the link's wake-up (measured mean 9.1-9.3 ms); never stale.
-    assert!(c.mean_age_ms < 10.5 && c.max_age_ms <= 30.0, "{c:?}");
+    // step (10 ms) old, plus the link's wake-up (measured mean 9.1-9.3 ms, max 10.1 ms at load
+    // ~10); never two steps old (a stale one, over 30 ms, is not used at all).
+    assert!(c.mean_age_ms < 10.5 && c.max_age_ms < 20.0, "{c:?}");
 
     if let Ok(dir) = std::env::var("STEERPLANT_TRACE_DIR") {
         for (name, r) in [("native", &native), ("can", &can)] {
@@ -865,10 +878,11 @@ fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
         "cleared at the end"
     );
     let e = r.plant.epas_plant.unwrap();
-    assert_eq!(
-        (e.stale_fault_raised, e.stale_fault_cleared),
-        (1, 1),
-        "the pause raised the chassis staleness once and it cleared: {e:?}"
+    // Once for the pause; a platform stall past the 30 ms limit can add one, and every raise
+    // must clear.
+    assert!(
+        e.stale_fault_raised >= 1 && e.stale_fault_raised == e.stale_fault_cleared,
+        "the pause raised the chassis staleness and it cleared: {e:?}"
     );
     let c = r.link.chassis.unwrap();
     assert!(c.boundaries_missed >= 3, "{c:?}");
@@ -882,10 +896,11 @@ fn road_friction_sent_on_can_arrives_in_the_driver_command() {
     let (link, sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
     let bus = Bus::with_node_name(&p, "test").unwrap();
     let cmd = bus.reader::<DriverCommand>().unwrap();
-    // 1.0 for 0.3 s, then an icy 0.3, then the stream stops (--duration): stale after 100 ms.
+    // 1.0 for 1 s (long enough for this test thread to see it on a loaded machine), then an
+    // icy 0.3, then the stream stops (--duration): stale after 100 ms.
     let mut dcfg = DriveConfig::new(constant(1.0));
-    dcfg.duration = Some(Duration::from_millis(700));
-    dcfg.friction = Some(can_link::FrictionProfile::parse("0:1,0.3:0.3").unwrap());
+    dcfg.duration = Some(Duration::from_millis(1400));
+    dcfg.friction = Some(can_link::FrictionProfile::parse("0:1,1:0.3").unwrap());
     let drive = DriveEmulator::new(&db(), sim, dcfg, "loopback")
         .unwrap()
         .spawn(stop.clone())
@@ -902,8 +917,8 @@ fn road_friction_sent_on_can_arrives_in_the_driver_command() {
     });
     assert!(icy.is_some(), "0.3 never arrived: {:?}", cmd.read());
     let summary = drive.join().unwrap();
-    // Every 10 ms for 0.7 s (fewer when this normal thread misses ticks on a loaded machine).
-    assert!(summary.sent_friction >= 20, "{}", summary.sent_friction);
+    // Every 10 ms for 1.4 s (fewer when this normal thread misses ticks on a loaded machine).
+    assert!(summary.sent_friction >= 40, "{}", summary.sent_friction);
     // After the stream ends: invalid, back to the configured road.
     let stale = wait_for(Duration::from_millis(500), || {
         let c = cmd.read();

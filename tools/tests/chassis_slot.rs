@@ -203,7 +203,8 @@ fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
             let rec = rx.recv_timeout(Duration::from_secs(5)).unwrap();
             let e = r.epas_plant.unwrap();
             let c = r.chassis_plant.unwrap();
-            assert_eq!(c.stale_model_steps(), 0, "FMI {fmi}: {c:?}");
+            // The exported FMU never fails a step; one over its deadline is the platform's.
+            assert_eq!(c.failed_steps + c.non_finite_steps, 0, "FMI {fmi}: {c:?}");
             eprintln!(
                 "FMI {fmi} attempt {attempt}: {} EPAS steps, chassis compute p50/p99.9/max {:?} ns, \
                  RT allocations {}",
@@ -217,10 +218,10 @@ fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
             assert_eq!(r.rt_allocations, 0, "FMI {fmi}: RT allocations");
             // A missed deadline that cost a fresh chassis value changes the trajectory
             // legitimately: retry. (Late EPAS ticks catch their model steps up exactly.)
-            if e.stale_chassis_steps > 0 || c.lost_steps > 0 {
+            if e.stale_chassis_steps > 0 || c.lost_steps > 0 || c.overran_steps > 0 {
                 last = format!(
-                    "stale {} lost {} catch-up {}",
-                    e.stale_chassis_steps, c.lost_steps, e.catch_up_steps
+                    "stale {} lost {} overran {} catch-up {}",
+                    e.stale_chassis_steps, c.lost_steps, c.overran_steps, e.catch_up_steps
                 );
                 continue;
             }

@@ -54,7 +54,8 @@ fn live_cli_monitor_and_set_against_a_running_plant() {
     let json = dir.join("run.json");
     let out = dir.join("out");
     let mut plant = Command::new(env!("CARGO_BIN_EXE_steerplant"))
-        .args(["run", "--duration", "8s", "--bus-prefix", &prefix, "--out"])
+        // Long enough for every check below on a loaded machine; stopped by SIGINT after them.
+        .args(["run", "--duration", "60s", "--bus-prefix", &prefix, "--out"])
         .arg(&out)
         .arg("--json")
         .arg(&json)
@@ -152,6 +153,11 @@ fn live_cli_monitor_and_set_against_a_running_plant() {
     let v: Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["tuning"]["controller.assist_gain_scale"], 1.2, "{v}");
 
+    let sent = Command::new("kill")
+        .args(["-INT", &plant.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
     let status = plant.wait().unwrap();
     assert!(status.success(), "run exit {status:?}");
     let csv = std::fs::read_to_string(out.join("tuning_changes.csv")).unwrap();

@@ -221,7 +221,10 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     );
     let last_status = z["status"].as_array().unwrap().last().unwrap()[2].clone();
     assert_eq!(last_status["remote_driver"], "lost", "{last_status}");
-    assert_eq!(last_status["link_lost_events"], 1, "{last_status}");
+    // The stop loses the link; a Python stall past the 100 ms timeout mid-stream (GC, a loaded
+    // VM) may add one more.
+    let lost_events = last_status["link_lost_events"].as_u64().unwrap_or(0);
+    assert!((1..=2).contains(&lost_events), "{last_status}");
     assert_eq!(last_status["driver_commands_rejected"], 0, "{last_status}");
     // Parameter changes: one applied by the plant, one refused by the gateway.
     let results = z["param_results"].as_array().unwrap();

@@ -29,6 +29,7 @@ use rt_core::config::PlantConfig;
 use rt_core::runtime::ChassisProvider;
 use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 pub use crate::layout::FmiVersion;
 
@@ -147,9 +148,19 @@ fn describe(bytes: &[u8], path: &Path) -> Result<(Description, Vec<String>), Str
     Ok((desc, entries.into_iter().map(|e| e.name).collect()))
 }
 
+/// FMU messages logged on a real-time loop (in a `doStep` of the chassis loop): counted, not
+/// printed, since printing allocates and takes the stderr lock on the RT thread.
+static RT_MESSAGES_DROPPED: AtomicU64 = AtomicU64::new(0);
+
+/// FMU log messages dropped because they came on a real-time thread.
+pub fn rt_messages_dropped() -> u64 {
+    RT_MESSAGES_DROPPED.load(Ordering::Relaxed)
+}
+
 /// The FMU's logger target: its messages go to stderr (only warnings and errors: logging is
-/// off). FMI 2.0's logger is variadic; this one reads the fixed arguments only (the x86-64
-/// System V convention passes them identically), so the format string is printed as is.
+/// off), except on a real-time thread, where they are only counted ([`rt_messages_dropped`]).
+/// FMI 2.0's logger is variadic; this one reads the fixed arguments only (the x86-64 System V
+/// convention passes them identically), so the format string is printed as is.
 unsafe extern "C" fn log2(
     _env: *mut c_void,
     instance: *const c_char,
@@ -157,6 +168,10 @@ unsafe extern "C" fn log2(
     category: *const c_char,
     message: *const c_char,
 ) {
+    if rt_core::runtime::alloc::is_rt_thread() {
+        RT_MESSAGES_DROPPED.fetch_add(1, Ordering::Relaxed);
+        return;
+    }
     let s = |p: *const c_char| {
         if p.is_null() {
             String::new()

@@ -70,6 +70,12 @@ pub fn mark_rt_thread(on: bool) {
     IS_RT.with(|r| r.set(on));
 }
 
+/// True on a thread [`mark_rt_thread`] marked: code that may run on an RT loop (e.g. an FMU's
+/// callbacks) must not allocate, lock or print there.
+pub fn is_rt_thread() -> bool {
+    IS_RT.with(|r| r.get())
+}
+
 /// Allocations made by the calling thread since it started (0 without the allocator).
 pub fn thread_allocations() -> u64 {
     THREAD_ALLOCATIONS.with(|c| c.get())
