@@ -259,7 +259,12 @@ fn run(
             let was_closed = rx.is_closed();
             while let Some(iv) = rx.try_recv() {
                 fresh = true;
-                windows[i].push(&iv);
+                // The window's histogram copies (~1 MiB a loop) only when something reads
+                // them: a reporter started per chassis incarnation (the soak) would grow the
+                // process by that much at each restart.
+                if live_stats.is_some() {
+                    windows[i].push(&iv);
+                }
                 let r = &mut reports[i];
                 r.wakeup.add(&iv.wakeup).map_err(hlog_err)?;
                 r.compute.add(&iv.compute).map_err(hlog_err)?;
