@@ -104,8 +104,13 @@ fn field(ready: &str, key: &str) -> u64 {
 
 const KILLS: u64 = 20;
 
+/// The two tests one at a time: a writer attaching in one cleans up every dead node on the
+/// machine, the other's killed writer included, before that test has looked at it.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn bus_cleanup_restart_after_kill_9_works() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("steerplant-test-{}-kill", std::process::id());
     // The EPAS side: a reader that survives every chassis crash, so the service is never
     // re-created and the slots of killed writers must be freed in place.
@@ -174,6 +179,7 @@ fn bus_cleanup_restart_after_kill_9_works() {
 
 #[test]
 fn bus_cleanup_second_live_writer_is_refused_at_once_naming_its_pid() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("steerplant-test-{}-live", std::process::id());
     let (mut child, ready) = start_helper(&prefix, 1);
     let bus = Bus::new(&prefix).unwrap();

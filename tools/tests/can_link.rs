@@ -145,8 +145,16 @@ fn constant(torque: f64) -> TorqueSource {
     .unwrap()
 }
 
+/// One test at a time: the plant tests run SCHED_FIFO loops on the EPAS core, where every
+/// test's CAN link thread runs too; in parallel they delay each other's links (ticks coalesced).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn frame_in_becomes_a_driver_command() {
+    let _g = serial();
     let p = prefix("in");
     let stop = Arc::new(AtomicBool::new(false));
     let (link, mut sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
@@ -224,6 +232,7 @@ fn view_on(view: &mut PlantView, dec: &PlantDecoder, f: &Frame) {
 
 #[test]
 fn epas_payload_goes_out_as_frames() {
+    let _g = serial();
     let p = prefix("out");
     let epas = FakeEpas::start(&p);
     let stop = Arc::new(AtomicBool::new(false));
@@ -320,6 +329,7 @@ fn epas_payload_goes_out_as_frames() {
 
 #[test]
 fn every_injected_error_is_counted_and_flagged() {
+    let _g = serial();
     let p = prefix("err");
     let epas = FakeEpas::start(&p);
     let stop = Arc::new(AtomicBool::new(false));
@@ -376,6 +386,7 @@ fn every_injected_error_is_counted_and_flagged() {
 
 #[test]
 fn cut_torque_raises_link_lost_fades_and_recovers() {
+    let _g = serial();
     let p = prefix("cut");
     let epas = FakeEpas::start(&p);
     let stop = Arc::new(AtomicBool::new(false));
@@ -447,6 +458,7 @@ fn cut_torque_raises_link_lost_fades_and_recovers() {
 
 #[test]
 fn record_then_replay_drives_the_same_frames() {
+    let _g = serial();
     let p = prefix("rec");
     let dir = std::env::temp_dir().join(&p);
     std::fs::create_dir_all(&dir).unwrap();
@@ -530,6 +542,7 @@ fn record_then_replay_drives_the_same_frames() {
 
 #[test]
 fn start_with_loopback_runs_its_own_emulator() {
+    let _g = serial();
     let p = prefix("lb");
     let epas = FakeEpas::start(&p);
     let stop = Arc::new(AtomicBool::new(false));
@@ -555,6 +568,7 @@ fn start_with_loopback_runs_its_own_emulator() {
 
 #[test]
 fn bad_iface_and_missing_source_are_errors() {
+    let _g = serial();
     let stop = Arc::new(AtomicBool::new(false));
     let e = can_link::start(
         &config(),
@@ -578,6 +592,7 @@ fn bad_iface_and_missing_source_are_errors() {
 
 #[test]
 fn can_section_sets_the_link_timeout_and_refuses_an_overloaded_bus() {
+    let _g = serial();
     // A 20 ms link timeout from [can]: link-lost after about 20 ms, not 50.
     let p = prefix("cancfg");
     let epas = FakeEpas::start(&p);
@@ -708,6 +723,7 @@ fn signal(run: &PlantLoopbackRun, pick: fn(&can_link::TraceSample) -> f64) -> Ve
 
 #[test]
 fn chassis_over_can_reproduces_the_native_run() {
+    let _g = serial();
     let mut native = plant_over_loopback("native", "native", |_| {});
     let mut can = plant_over_loopback("can", "cansim", |_| {});
     // A platform stall past the staleness limit (30 ms, seen on this VM under load) puts the
@@ -834,6 +850,7 @@ fn chassis_over_can_reproduces_the_native_run() {
 
 #[test]
 fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
+    let _g = serial();
     let r = plant_over_loopback("can", "canfault", |d| {
         let f = d.faults();
         // Once the source runs (the plant started), then well inside its 5 s.
@@ -891,6 +908,7 @@ fn rack_load_faults_are_counted_and_a_pause_is_stale_then_recovered() {
 
 #[test]
 fn road_friction_sent_on_can_arrives_in_the_driver_command() {
+    let _g = serial();
     let p = prefix("mu");
     let stop = Arc::new(AtomicBool::new(false));
     let (link, sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
