@@ -12,6 +12,7 @@
 //! - with zero allocations on the RT threads after warm-up (counting allocator).
 
 use rt_core::bus::{Bus, PlantStatusPayload};
+use rt_core::chassis::slot::{sane_road_friction, ChassisModel};
 use rt_core::chassis::ChassisOutput;
 use rt_core::config::PlantConfig;
 use rt_core::cosim::{self, ChassisStepper, Coupling, EpasStepper};
@@ -71,14 +72,16 @@ fn replay(
     let mut epas = EpasStepper::new(config, coupling, dt1, dt2);
     let mut chassis = ChassisStepper::new(config, coupling, dt2);
     let mut schedule = TuningSchedule::new(&epas, tuning::ramp_steps(config), changes);
-    let mut chassis_out: ChassisOutput = chassis.model.chassis.output();
+    let mut chassis_out: ChassisOutput = chassis.model.output();
     let mut chassis_energy = 0.0;
     let macro_steps = (scenario.duration_s / dt2).round() as usize;
     let mut out = Vec::with_capacity(macro_steps * n);
+    // The chassis takes the road friction of the last tick before its boundary, as in
+    // `cosim::run` and the RT loops.
+    let mut road_friction = sane_road_friction(scenario.road_friction(0.0));
     for k in 0..macro_steps {
         epas.on_boundary(chassis_out.tie_rod_force, chassis_energy);
         let b = epas.output();
-        let road_friction = scenario.road_friction(k as f64 * dt2);
         let (next, energy) = chassis
             .macro_step(
                 b.rack_velocity,
@@ -91,7 +94,9 @@ fn replay(
         for j in 0..n {
             let step = k * n + j;
             schedule.before_step(step as u64, &mut epas);
-            let (o, _) = epas.tick(j, &scenario.sample(step as f64 * dt1));
+            let driver = scenario.sample(step as f64 * dt1);
+            road_friction = sane_road_friction(driver.road_friction);
+            let (o, _) = epas.tick(j, &driver);
             out.push((o.swa.to_bits(), o.rack_velocity.to_bits()));
         }
         chassis_out = next;

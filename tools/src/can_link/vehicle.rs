@@ -9,6 +9,7 @@
 //! force used at boundary `(j + 1) n`. A DBC without RS_MacroStep: it steps on its own
 //! period from the newest RACK_STATE.
 
+use rt_core::chassis::slot::ChassisModel;
 use rt_core::config::PlantConfig;
 use rt_core::cosim::{ChassisStepper, Coupling};
 
@@ -49,7 +50,7 @@ impl VehicleModel {
     pub fn new(config: &PlantConfig, coupling: Coupling, tick_s: f64) -> Self {
         let dt2 = config.runtime.chassis_period_us as f64 * 1e-6;
         let stepper = ChassisStepper::new(config, coupling, dt2);
-        let force = stepper.model.chassis.output().tie_rod_force;
+        let force = stepper.model.output().tie_rod_force;
         Self {
             stepper,
             last_macro: None,
