@@ -59,7 +59,7 @@ fn bus_roundtrip_across_threads_and_prefix_isolation() {
     let bus = Bus::new(&p).unwrap();
     let mut r = bus.reader::<ChassisStatePayload>().unwrap();
     let other = Bus::new(&prefix("other")).unwrap();
-    let r_other = other.reader::<ChassisStatePayload>().unwrap();
+    let mut r_other = other.reader::<ChassisStatePayload>().unwrap();
     let mut last = 0;
     while last < 100 {
         if let Some(v) = r.read_new() {

@@ -104,7 +104,7 @@ fn replay(
     out
 }
 
-fn status_step(status: &rt_core::bus::BusReader<PlantStatusPayload>) -> u64 {
+fn status_step(status: &mut rt_core::bus::BusReader<PlantStatusPayload>) -> u64 {
     status.read().step
 }
 
@@ -144,9 +144,9 @@ fn plant_rt_live_change_applies_at_its_tick_and_replays_bit_for_bit() {
 
         // Wait for the plant to be ~0.6 s into its run, then change the feel.
         let probe = Bus::with_node_name(&bus_prefix, "sp-test-probe").unwrap();
-        let status = probe.reader::<PlantStatusPayload>().unwrap();
+        let mut status = probe.reader::<PlantStatusPayload>().unwrap();
         let end = Instant::now() + Duration::from_secs(10);
-        while status_step(&status) < 600 {
+        while status_step(&mut status) < 600 {
             assert!(Instant::now() < end, "the plant did not start");
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -165,11 +165,11 @@ fn plant_rt_live_change_applies_at_its_tick_and_replays_bit_for_bit() {
             }
             other => panic!("an out-of-range value was not refused: {other:?}"),
         }
-        let before = status_step(&status);
+        let before = status_step(&mut status);
         let ack = client
             .submit(&targets, Duration::from_secs(2))
             .expect("ack");
-        let after = status_step(&status);
+        let after = status_step(&mut status);
         drop(client);
         let report = run.join().unwrap().expect("plant run");
         let rec = rx.recv_timeout(Duration::from_secs(5)).expect("recording");

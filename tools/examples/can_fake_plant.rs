@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
     let sync2 = sync.clone();
     let plant = std::thread::spawn(move || -> anyhow::Result<()> {
         let bus = Bus::with_node_name(&p2, "fake-epas")?;
-        let cmd = bus.reader::<DriverCommand>()?;
+        let mut cmd = bus.reader::<DriverCommand>()?;
         let mut epas = bus.writer::<EpasStatePayload>()?;
         let mut status = bus.writer::<PlantStatusPayload>()?;
         let mut timer = PeriodicTimer::monotonic(1_000_000);

@@ -61,7 +61,7 @@ impl FakeEpas {
         let (tx, rx) = std::sync::mpsc::channel();
         let handle = std::thread::spawn(move || {
             let bus = Bus::with_node_name(&p, "fake-epas").unwrap();
-            let cmd = bus.reader::<DriverCommand>().unwrap();
+            let mut cmd = bus.reader::<DriverCommand>().unwrap();
             let mut epas = bus.writer::<EpasStatePayload>().unwrap();
             let mut status = bus.writer::<PlantStatusPayload>().unwrap();
             tx.send(()).unwrap();
@@ -159,7 +159,7 @@ fn frame_in_becomes_a_driver_command() {
     let stop = Arc::new(AtomicBool::new(false));
     let (link, mut sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
     let bus = Bus::with_node_name(&p, "test").unwrap();
-    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cmd = bus.reader::<DriverCommand>().unwrap();
     let mut enc = DriverEncoder::new(&db()).unwrap();
     let sent_at = io_can::monotonic_ns();
     for _ in 0..3 {
@@ -392,7 +392,7 @@ fn cut_torque_raises_link_lost_fades_and_recovers() {
     let stop = Arc::new(AtomicBool::new(false));
     let (link, sim) = link_on_loopback(&config(), &p, &CanOptions::default(), Some(&epas), &stop);
     let bus = Bus::with_node_name(&p, "test").unwrap();
-    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cmd = bus.reader::<DriverCommand>().unwrap();
     let mut cfg = DriveConfig::new(constant(2.0));
     cfg.duration = Some(Duration::from_millis(1000));
     let emu = DriveEmulator::new(&db(), sim, cfg, "loopback").unwrap();
@@ -506,7 +506,7 @@ fn record_then_replay_drives_the_same_frames() {
     };
     let link = io_can::link::start(&config(), &p2, &opts, epas.sync(), stop.clone()).unwrap();
     let bus = Bus::with_node_name(&p2, "test").unwrap();
-    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cmd = bus.reader::<DriverCommand>().unwrap();
     let mut max_torque: f64 = 0.0;
     wait_for(Duration::from_secs(3), || {
         max_torque = max_torque.max(cmd.read().steering_torque.abs());
@@ -601,7 +601,7 @@ fn can_section_sets_the_link_timeout_and_refuses_an_overloaded_bus() {
     cfg.can.link_timeout_ms = 20.0;
     let (link, sim) = link_on_loopback(&cfg, &p, &CanOptions::default(), Some(&epas), &stop);
     let bus = Bus::with_node_name(&p, "test").unwrap();
-    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cmd = bus.reader::<DriverCommand>().unwrap();
     let mut dcfg = DriveConfig::new(constant(1.0));
     dcfg.duration = Some(Duration::from_millis(600));
     let emu = DriveEmulator::new(&db(), sim, dcfg, "loopback").unwrap();
@@ -913,7 +913,7 @@ fn road_friction_sent_on_can_arrives_in_the_driver_command() {
     let stop = Arc::new(AtomicBool::new(false));
     let (link, sim) = link_on_loopback(&config(), &p, &CanOptions::default(), None, &stop);
     let bus = Bus::with_node_name(&p, "test").unwrap();
-    let cmd = bus.reader::<DriverCommand>().unwrap();
+    let mut cmd = bus.reader::<DriverCommand>().unwrap();
     // 1.0 for 1 s (long enough for this test thread to see it on a loaded machine), then an
     // icy 0.3, then the stream stops (--duration): stale after 100 ms.
     let mut dcfg = DriveConfig::new(constant(1.0));

@@ -244,7 +244,7 @@ fn run_second_plant_on_the_same_prefix_is_refused_at_once_and_the_first_runs_on(
         &dir.join("first"),
     );
     let bus = Bus::with_node_name(&p, &format!("{p}-test")).unwrap();
-    let status = bus.reader::<PlantStatusPayload>().unwrap();
+    let mut status = bus.reader::<PlantStatusPayload>().unwrap();
     wait_for("first plant running", Duration::from_secs(10), || {
         let s = status.read();
         s.seq != 0 && s.mode == 1 && s.step > 200
@@ -306,7 +306,7 @@ fn run_chassis_role_killed_and_restarted_more_times_than_writer_slots() {
     epas_cmd.push(eout.to_str().unwrap());
     let mut epas = spawn(&epas_cmd, &dir.join("epas"));
     let bus = Bus::with_node_name(&p, &format!("{p}-test")).unwrap();
-    let status = bus.reader::<PlantStatusPayload>().unwrap();
+    let mut status = bus.reader::<PlantStatusPayload>().unwrap();
     let stale = |s: &PlantStatusPayload| s.fault_bits & fault::CHASSIS_STALE != 0;
     wait_for(
         "EPAS running, chassis stale",
@@ -381,7 +381,7 @@ fn run_separate_roles_chassis_kill9_staleness_and_recovery() {
     };
     let (mut epas, ejson) = spawn_epas("epas");
     let bus = Bus::with_node_name(&p, &format!("{p}-test")).unwrap();
-    let status = bus.reader::<PlantStatusPayload>().unwrap();
+    let mut status = bus.reader::<PlantStatusPayload>().unwrap();
     let stale = |s: &PlantStatusPayload| s.fault_bits & fault::CHASSIS_STALE != 0;
     wait_for(
         "EPAS running without a chassis -> stale",

@@ -48,7 +48,7 @@ pub use payload::{
 };
 
 use iceoryx2::node::{NodeState, NodeView};
-use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::reader::{BlackboardValue, EntryHandle, Reader};
 use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
@@ -345,8 +345,10 @@ impl Bus {
         let entries = (0..WRITER_SLOTS)
             .map(|k| reader.entry::<T>(&k).map_err(ice("reader entry")))
             .collect::<Result<Vec<_>, _>>()?;
+        let seen = entries.iter().map(|e| e.get()).collect();
         Ok(BusReader {
             entries,
+            seen,
             _reader: reader,
             _service: service,
             last_seq: 0,
@@ -394,6 +396,8 @@ impl<T: BusPayload> BusWriter<T> {
 /// Reads topic `T`.
 pub struct BusReader<T: BusPayload> {
     entries: Vec<EntryHandle<Svc, u64, T>>,
+    /// Each slot's value as last copied, with the generation it was copied at.
+    seen: Vec<BlackboardValue<T>>,
     _reader: Reader<Svc, u64>,
     _service: PortFactory<Svc, u64>,
     last_seq: u64,
@@ -404,16 +408,22 @@ pub struct BusReader<T: BusPayload> {
 impl<T: BusPayload> BusReader<T> {
     /// The newest value (the default with `seq == 0` when never written): the writer slot with
     /// the highest sequence number. Never allocates.
+    ///
+    /// A slot is copied only when its generation counter moved since the last copy: one plain
+    /// load per slot when nothing was published, instead of a copy and a compare-exchange on a
+    /// cache line another core writes (the cost a 1 kHz loop pays on every topic it reads).
     #[inline]
-    pub fn read(&self) -> T {
-        let mut best = *self.entries[0].get();
-        for e in &self.entries[1..] {
-            let v = *e.get();
-            if v.seq() > best.seq() {
-                best = v;
+    pub fn read(&mut self) -> T {
+        let (mut best, mut best_seq) = (0, 0);
+        for (i, (e, seen)) in self.entries.iter().zip(self.seen.iter_mut()).enumerate() {
+            if !e.is_up_to_date(seen) {
+                *seen = e.get();
+            }
+            if i == 0 || seen.seq() > best_seq {
+                (best, best_seq) = (i, seen.seq());
             }
         }
-        best
+        *self.seen[best]
     }
     /// The newest value if it was published since the last `read_new` (by sequence number).
     #[inline]

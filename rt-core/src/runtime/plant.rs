@@ -532,8 +532,8 @@ fn epas_tick_fn(
     let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("epas"))?;
     let mut state_w = bus.writer::<EpasStatePayload>()?;
     let mut status_w = bus.writer::<PlantStatusPayload>()?;
-    let chassis_r = bus.reader::<ChassisStatePayload>()?;
-    let driver_r = bus.reader::<DriverCommand>()?;
+    let mut chassis_r = bus.reader::<ChassisStatePayload>()?;
+    let mut driver_r = bus.reader::<DriverCommand>()?;
 
     let rt = &setup.config.runtime;
     let n = rt.chassis_ratio().max(1);
@@ -856,7 +856,7 @@ impl ChassisStart {
 pub fn align_to_epas(setup: &PlantSetup, timeout: Duration) -> Result<ChassisStart, String> {
     let bus = Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis-align"))
         .map_err(|e| e.to_string())?;
-    let status = bus
+    let mut status = bus
         .reader::<PlantStatusPayload>()
         .map_err(|e| e.to_string())?;
     let deadline = Instant::now() + timeout;
@@ -945,8 +945,8 @@ fn chassis_tick_fn(
     let bus =
         Bus::with_node_name(&setup.bus_prefix, &setup.node_name("chassis")).map_err(bus_err)?;
     let mut state_w = bus.writer::<ChassisStatePayload>().map_err(bus_err)?;
-    let epas_r = bus.reader::<EpasStatePayload>().map_err(bus_err)?;
-    let status_r = bus.reader::<PlantStatusPayload>().map_err(bus_err)?;
+    let mut epas_r = bus.reader::<EpasStatePayload>().map_err(bus_err)?;
+    let mut status_r = bus.reader::<PlantStatusPayload>().map_err(bus_err)?;
     let rt = &setup.config.runtime;
     let n = rt.chassis_ratio().max(1);
     let (dt1_ns, dt2_ns) = (rt.period_ns(), rt.chassis_period_ns());

@@ -730,7 +730,7 @@ impl TuningClient {
         let s = bus.reader::<PlantStatusPayload>()?.read();
         let due_ns = s.grid_start_ns + s.step * s.period_ns;
         let running = s.seq != 0 && super::timer::monotonic_now_ns() < due_ns + 1_000_000_000;
-        let state = bus.reader::<TuningStatePayload>()?;
+        let mut state = bus.reader::<TuningStatePayload>()?;
         if !running || state.read().seq == 0 {
             return Err(TuningError::NoPlant(prefix.into()));
         }
@@ -738,7 +738,7 @@ impl TuningClient {
     }
 
     /// The plant's newest tuning state (`seq == 0`: a plant without live tuning).
-    pub fn state(&self) -> TuningStatePayload {
+    pub fn state(&mut self) -> TuningStatePayload {
         self.state.read()
     }
 
@@ -764,7 +764,7 @@ impl TuningClient {
             req.values[i] = c.value;
         }
         let deadline = Instant::now() + timeout;
-        let status = self.bus.reader::<PlantStatusPayload>()?;
+        let mut status = self.bus.reader::<PlantStatusPayload>()?;
         req.step = status.read().step;
         // One writer at a time on the request topic: wait while another sender holds it.
         let mut writer = loop {

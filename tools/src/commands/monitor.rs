@@ -120,7 +120,7 @@ fn loop_json(s: &LoopWindowStats) -> Value {
 }
 
 /// One refresh's worth of what the plant shows.
-fn snapshot(r: &Readers, started: Instant) -> Value {
+fn snapshot(r: &mut Readers, started: Instant) -> Value {
     let s = r.status.read();
     let e = r.epas.read();
     let c = r.chassis.read();
@@ -300,7 +300,7 @@ pub fn run(config: &PlantConfig, args: &MonitorArgs) -> Result<()> {
         std::process::id()
     );
     let bus = Bus::with_node_name(&prefix, &node)?;
-    let r = Readers {
+    let mut r = Readers {
         status: bus.reader()?,
         epas: bus.reader()?,
         chassis: bus.reader()?,
@@ -331,7 +331,7 @@ pub fn run(config: &PlantConfig, args: &MonitorArgs) -> Result<()> {
         } else if last_status.1.elapsed() > Duration::from_secs(1) {
             bail!("the plant on bus prefix `{prefix}` stopped (no new status for 1 s)");
         }
-        let v = snapshot(&r, started);
+        let v = snapshot(&mut r, started);
         if args.json_lines {
             writeln!(out, "{v}")?;
         } else if terminal {
