@@ -49,7 +49,7 @@ use rt_core::config::PlantConfig;
 use rt_core::runtime::stats::write_percentile_distribution;
 use rt_core::runtime::thread::spawn_rt_after_setup;
 use rt_core::runtime::{
-    reporter, ChassisProvider, GridSync, Percentiles, RtSpec, RtStatus, TickSync,
+    reporter, ChassisProvider, GridSync, Percentiles, RtSpec, RtStatus, TickSync, TimerFd,
 };
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
@@ -186,6 +186,9 @@ pub struct SyncReport {
     pub margin_us: u64,
     /// The most the grid moves in one period, µs.
     pub max_slew_us: u64,
+    /// Published ticks that had to wake the link with an `eventfd` write on the EPAS thread
+    /// (the link was waiting for a tick already due); the others cost the EPAS no system call.
+    pub ticks_signalled: u64,
 }
 
 /// Everything the link measured; [`CanLink::join`] returns it.
@@ -309,7 +312,8 @@ impl CanLinkReport {
         s.push_str(&format!(
             "can sync {}: {}; locked {} times, lost {}; time to lock {}; phase error while \
              locked p50 {:.1} / p99 {:.1} / max {:.1} us (margin {} us); grid offset {:.1} us \
-             after {} slewed periods ({:.1} us moved, at most {} us per period)\n",
+             after {} slewed periods ({:.1} us moved, at most {} us per period); ticks that \
+             had to signal the link: {} of {}\n",
             y.mode,
             y.state,
             y.acquisitions,
@@ -323,7 +327,9 @@ impl CanLinkReport {
             y.grid_offset_us,
             y.slewed_periods,
             y.slewed_total_us,
-            y.max_slew_us
+            y.max_slew_us,
+            y.ticks_signalled,
+            self.ticks_answered + self.ticks_coalesced
         ));
         s
     }
@@ -404,6 +410,7 @@ impl CanLink {
             sync.grid_offset_us = s.applied_offset() as f64 / 1e3;
             sync.slewed_periods = s.slewed_periods();
             sync.slewed_total_us = s.slewed_total_ns() as f64 / 1e3;
+            sync.ticks_signalled = s.wakes_sent();
         }
         Ok(CanLinkReport {
             iface: self.iface,
@@ -571,6 +578,10 @@ pub fn start_with(
         period_ns,
         live: live.clone(),
         latency,
+        tick_timer: match &sync {
+            Some(_) => Some(TimerFd::new().context("creating the link's tick timer")?),
+            None => None,
+        },
         sync: sync.clone(),
         lock,
         sync_report,

@@ -17,7 +17,8 @@ use rt_core::bus::{
 };
 use rt_core::runtime::stats::new_histogram;
 use rt_core::runtime::timer::{Clock, MonotonicClock};
-use rt_core::runtime::{alloc, TickSync};
+use rt_core::runtime::{alloc, TickSync, TimerFd};
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -74,6 +75,8 @@ pub(crate) struct Parts {
     pub live: Arc<LinkLive>,
     pub latency: LatencyRecorder,
     pub sync: Option<Arc<TickSync>>,
+    /// With `sync`: readable at the EPAS's next tick (see [`Link::wait_until`]).
+    pub tick_timer: Option<TimerFd>,
     pub lock: Option<PhaseLock>,
     pub sync_report: SyncReport,
     /// EPAS steps per chassis step (`runtime.chassis_ratio()`, at least 1).
@@ -267,8 +270,14 @@ impl Link {
     }
 
     /// Sleeps until a frame, a published tick or `wake`.
+    ///
+    /// With nothing left to answer, the link sleeps until the EPAS's next tick instant on its
+    /// own timer: the same timer interrupt wakes both, and on the EPAS's core this thread
+    /// runs once the tick has published, at no system call to the EPAS. When that instant has
+    /// passed without a publication (the link on another core, the EPAS late), it asks the
+    /// EPAS to signal the tick ([`TickSync::arm_wake`]).
     fn wait_until(&mut self, now: u64, wake: u64) {
-        let mut fds = [0; 2];
+        let mut fds = [0; 3];
         let mut n = 0;
         if let Some(port) = self.p.port.as_ref().filter(|_| !self.port_closed) {
             if let Some(fd) = port.wait_fd() {
@@ -276,18 +285,46 @@ impl Link {
                 n += 1;
             }
         }
-        if let Some(s) = &self.p.sync {
-            fds[n] = s.event_fd();
-            n += 1;
+        let mut wait_for_signal = None;
+        let mut deadline = wake;
+        if let (Some(s), Some(timer)) = (&self.p.sync, &self.p.tick_timer) {
+            if s.pending() > 0 {
+                return;
+            }
+            let next_tick = s.next_tick_ns();
+            if next_tick > now {
+                deadline = deadline.min(next_tick);
+                // The timer carries the exact instant; the relative timeout below is only a
+                // backstop one period later.
+                if timer.set_at(deadline).is_ok() {
+                    fds[n] = timer.as_raw_fd();
+                    n += 1;
+                }
+            } else if s.arm_wake() {
+                fds[n] = s.event_fd();
+                n += 1;
+                wait_for_signal = Some(s);
+            } else {
+                return;
+            }
         }
+        let backstop = if wait_for_signal.is_none() && n > 0 && deadline < wake {
+            self.p.period_ns
+        } else {
+            0
+        };
         if n == 0 {
-            self.clock.sleep_until_ns(wake);
-        } else if wake > now {
+            self.clock.sleep_until_ns(deadline);
+        } else if deadline > now {
             // An error here (EBADF, ENOMEM) leaves nothing to wait on: the loop goes on at
             // its own deadlines.
-            if poll_readable(&fds[..n], Duration::from_nanos(wake - now)).is_err() {
-                self.clock.sleep_until_ns(wake);
+            let timeout = Duration::from_nanos(deadline - now + backstop);
+            if poll_readable(&fds[..n], timeout).is_err() {
+                self.clock.sleep_until_ns(deadline);
             }
+        }
+        if let Some(s) = wait_for_signal {
+            s.disarm_wake();
         }
     }
 

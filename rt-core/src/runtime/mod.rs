@@ -15,6 +15,7 @@
 
 pub mod alloc;
 pub mod baseline;
+pub mod fd_event;
 pub mod periodic;
 pub mod plant;
 pub mod platform;
@@ -26,12 +27,13 @@ pub mod tick_sync;
 pub mod timer;
 pub mod tuning;
 
+pub use fd_event::{EventFd, TimerFd};
 pub use periodic::{spawn_loop, Control, LoopHandle, LoopSpec, LoopSummary};
 pub use platform::PlatformFacts;
 pub use reporter::{spawn_reporter, LoopReport, Reporter, ReporterConfig};
 pub use stats::{LoopCounters, LoopStats, Percentiles, StatsReceiver};
 pub use thread::{spawn_rt, RtSpec, RtStatus, RtThread};
-pub use tick_sync::{EventFd, TickSync};
+pub use tick_sync::TickSync;
 pub use timer::{Clock, FakeClock, MonotonicClock, PeriodicTimer, Tick};
 
 use crate::config::{in_range, key, positive, require, ConfigError, Validate};

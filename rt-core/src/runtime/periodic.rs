@@ -266,6 +266,10 @@ where
                     first_step,
                 );
             }
+            if let Some(sync) = &spec.grid_sync {
+                // Its consumer sleeps until then: see TickSync.
+                sync.set_next_tick_ns(timer.next_deadline_ns());
+            }
             if ctl == Control::Stop || (spec.max_ticks > 0 && n >= spec.max_ticks) {
                 break;
             }

@@ -224,6 +224,10 @@ impl<C: Clock> PeriodicTimer<C> {
     pub fn skipped(&self) -> u64 {
         self.skipped
     }
+    /// The instant the next `wait` sleeps until if it is called before it, monotonic ns.
+    pub fn next_deadline_ns(&self) -> u64 {
+        self.next_ns
+    }
     /// The step index the next tick will carry if it is on time.
     pub fn next_step(&self) -> u64 {
         self.next_step
