@@ -8,7 +8,8 @@
 //! - A chassis FMU nobody here wrote: PythonFMU (PyPI) builds an FMI 2.0 rack spring/damper
 //!   (`tie_rod_force = K x + C v`) from tests/rack_spring.py; in the slot its output is the
 //!   formula; its NaN output and its failed doStep are stale steps (NonFinite, then Failed
-//!   and no further calls).
+//!   and no further calls). One whose initialisation fails is refused naming the call and
+//!   freed without fmi2Terminate.
 //! - Refusals name what is wrong: missing variable, Model Exchange only, no x86-64 Linux
 //!   binary, wrong causality, unreadable archive.
 
@@ -370,7 +371,60 @@ fn a_pythonfmu_chassis_fills_the_slot() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(stdout.contains("fmu `RackSpring` (FMI 2.0"), "{stdout}");
+
+    // An FMU whose initialisation fails is refused naming the call, and is freed without
+    // fmi2Terminate (FMI 2.0 allows it only once initialised).
+    let marker = dir.path().join("terminate-called");
+    let script = dir.path().join("fails_init.py");
+    std::fs::write(
+        &script,
+        FAILS_INIT.replace("MARKER", &marker.display().to_string()),
+    )
+    .unwrap();
+    let o = Command::new("python3")
+        .args(["-m", "pythonfmu", "build", "-f"])
+        .arg(&script)
+        .arg("-d")
+        .arg(dir.path())
+        .output()
+        .expect("running pythonfmu");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = refusal(&dir.path().join("FailsInit.fmu"));
+    assert!(
+        e.contains("fmi2ExitInitializationMode returned status"),
+        "{e}"
+    );
+    assert!(
+        !marker.exists(),
+        "fmi2Terminate was called after a failed initialisation"
+    );
 }
+
+/// A PythonFMU slave whose exit from initialisation fails; `terminate` leaves a marker file.
+const FAILS_INIT: &str = r#"
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class FailsInit(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.rack_position = 0.0
+        self.rack_velocity = 0.0
+        self.vehicle_speed = 0.0
+        self.tie_rod_force = 0.0
+        for name in ("rack_position", "rack_velocity", "vehicle_speed"):
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        self.register_variable(Real("tie_rod_force", causality=Fmi2Causality.output))
+
+    def exit_initialization_mode(self):
+        raise RuntimeError("refusing to initialise")
+
+    def terminate(self):
+        open("MARKER", "w").close()
+
+    def do_step(self, current_time, step_size):
+        return True
+"#;
 
 /// The exported FMU's archive with `edit` applied to its entries.
 fn edited_fmu(

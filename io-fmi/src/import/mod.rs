@@ -254,6 +254,8 @@ pub struct FmuChassis {
     budget_ns: Option<u64>,
     steps: u64,
     output: ChassisOutput,
+    /// Initialisation completed: only then may fmiXTerminate be called.
+    initialised: bool,
     broken: bool,
     /// Longest doStep so far, ns (reports).
     pub max_step_ns: u64,
@@ -340,6 +342,7 @@ impl FmuChassis {
             budget_ns: None,
             steps: 0,
             output: ChassisOutput::default(),
+            initialised: false,
             broken: false,
             max_step_ns: 0,
         };
@@ -430,6 +433,7 @@ impl FmuChassis {
         }
         self.steps = 0;
         self.broken = false;
+        self.initialised = true;
         let mut y = [0.0; OUTPUTS.len()];
         if !self.read_outputs(&mut y) {
             return Err("reading the initial outputs failed".into());
@@ -587,13 +591,13 @@ impl Drop for FmuChassis {
             unsafe {
                 match &self.lib.api {
                     Api::V2(f) => {
-                        if !self.broken {
+                        if self.initialised && !self.broken {
                             (f.terminate)(i);
                         }
                         (f.free_instance)(i)
                     }
                     Api::V3(f) => {
-                        if !self.broken {
+                        if self.initialised && !self.broken {
                             (f.terminate)(i);
                         }
                         (f.free_instance)(i)
