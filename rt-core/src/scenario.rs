@@ -31,8 +31,8 @@ pub struct Scenario {
     #[serde(default)]
     pub external_request: Option<Profile>,
     /// Change of the road friction scale from the configured road's 1.0 (e.g. a step of
-    /// -0.7 onto a wet road at 0.3); none by default. The chassis clamps the scale to
-    /// [`crate::chassis::ROAD_FRICTION_RANGE`].
+    /// -0.7 onto a wet road at 0.3); none by default. The scale must stay within
+    /// [`crate::chassis::ROAD_FRICTION_RANGE`] at all times (refused otherwise).
     #[serde(default)]
     pub road_friction_change: Option<Profile>,
 }
@@ -69,6 +69,25 @@ pub enum Profile {
 }
 
 impl Profile {
+    /// Its amplitude.
+    pub fn amplitude(&self) -> f64 {
+        match *self {
+            Profile::Sine { amplitude, .. }
+            | Profile::Chirp { amplitude, .. }
+            | Profile::Step { amplitude, .. } => amplitude,
+        }
+    }
+
+    /// The lowest and highest value it can take at any time: `[-|A|, |A|]` for the
+    /// oscillations, between 0 and `A` for the step.
+    pub fn bounds(&self) -> (f64, f64) {
+        let a = self.amplitude();
+        match self {
+            Profile::Sine { .. } | Profile::Chirp { .. } => (-a.abs(), a.abs()),
+            Profile::Step { .. } => (a.min(0.0), a.max(0.0)),
+        }
+    }
+
     /// The signal's value at time `t` (s). Pure, allocation-free, finite for finite `t`.
     pub fn value(&self, t: f64) -> f64 {
         match *self {
@@ -197,7 +216,23 @@ impl Validate for Scenario {
             request.validate_at(&config::key(prefix, "external_request"))?;
         }
         if let Some(change) = &self.road_friction_change {
-            change.validate_at(&config::key(prefix, "road_friction_change"))?;
+            let at = config::key(prefix, "road_friction_change");
+            change.validate_at(&at)?;
+            // The scale must stay a road: refused here, by key, not clamped in the chassis.
+            let (lo, hi) = change.bounds();
+            let (min, max) = crate::chassis::slot::ROAD_FRICTION_RANGE;
+            if 1.0 + lo < min || 1.0 + hi > max {
+                return Err(ConfigError::Invalid {
+                    key: config::key(&at, "amplitude"),
+                    value: format!("{}", change.amplitude()),
+                    reason: format!(
+                        "takes the road friction scale 1 + change to {} ..= {}",
+                        1.0 + lo,
+                        1.0 + hi
+                    ),
+                    allowed: format!("a scale within {min} ..= {max}"),
+                });
+            }
         }
         Ok(())
     }
@@ -332,5 +367,31 @@ mod tests {
             .replace("frequency_hz = ", "frequency_hz = -");
         let err = Scenario::from_toml(&text, "t").unwrap_err().to_string();
         assert!(err.contains("steering_torque.frequency_hz"), "{err}");
+    }
+
+    #[test]
+    fn a_road_friction_change_that_leaves_the_road_range_is_refused_by_key() {
+        let with = |change: &str| {
+            let text = format!(
+                "{}\n[road_friction_change]\n{change}\n",
+                include_str!("../../configs/scenarios/sine.toml")
+            );
+            Scenario::from_toml(&text, "t").map_err(|e| e.to_string())
+        };
+        // The edges of ROAD_FRICTION_RANGE (0.05 ..= 1.5) are roads.
+        with("kind = \"step\"\namplitude = -0.95\nstart_s = 1.0").unwrap();
+        with("kind = \"sine\"\namplitude = 0.5\nfrequency_hz = 0.5").unwrap();
+        for change in [
+            "kind = \"step\"\namplitude = -0.96\nstart_s = 1.0",
+            "kind = \"step\"\namplitude = 0.6\nstart_s = 1.0",
+            // A sine swings both ways: 1 -+ 0.96 leaves the range at both ends.
+            "kind = \"sine\"\namplitude = 0.96\nfrequency_hz = 0.5",
+        ] {
+            let e = with(change).unwrap_err();
+            assert!(
+                e.contains("road_friction_change.amplitude") && e.contains("0.05 ..= 1.5"),
+                "{change}: {e}"
+            );
+        }
     }
 }
