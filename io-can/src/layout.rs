@@ -282,11 +282,20 @@ impl Layout {
             None => None,
         };
         let friction = match ctx(names::ROAD_FRICTION) {
-            Some(c) => Some(FrictionLayout {
-                msg: c.msg()?,
-                friction: c.scaled("RF_Friction", Dimension::Ratio)?,
-                valid: c.sig("RF_Valid")?,
-            }),
+            Some(c) => {
+                let mut friction = c.scaled("RF_Friction", Dimension::Ratio)?;
+                // A DBC that allows more than the chassis takes: the bridge clamps to what the
+                // chassis takes and counts a range error, rather than the chassis clamping
+                // unseen.
+                let (lo, hi) = rt_core::chassis::slot::ROAD_FRICTION_RANGE;
+                friction.sig.min = friction.sig.min.max(lo);
+                friction.sig.max = friction.sig.max.min(hi);
+                Some(FrictionLayout {
+                    msg: c.msg()?,
+                    friction,
+                    valid: c.sig("RF_Valid")?,
+                })
+            }
             None => None,
         };
         let steering = match ctx(names::STEERING_STATE) {

@@ -119,13 +119,7 @@ fn road_friction_valid_invalid_range_and_timeout() {
     assert_eq!(b.stats().range_errors, 0);
     // Below the DBC's 0.05 (raw 0 with the valid bit): clamped to 0.05 and counted.
     let db = Database::parse(DEFAULT_DBC).unwrap();
-    let rf = *Layout::from_db(&db).unwrap().friction.as_ref().unwrap();
-    let mut f = enc.road_friction(Some(1.0)).unwrap();
-    rf.friction.sig.set_raw_bits(&mut f.data, 0);
-    let e2e = rf.msg.e2e.unwrap();
-    let c = e2e.counter.raw_bits(&f.data) as u8;
-    e2e.seal(&mut f, c);
-    match b.on_frame(&f, 3 * MS) {
+    match b.on_frame(&friction_frame(&mut enc, &db, 0), 3 * MS) {
         Some(InboundUpdate::RoadFriction { friction: Some(v) }) => {
             assert!((v - 0.05).abs() < 1e-12, "{v}")
         }
@@ -143,6 +137,43 @@ fn road_friction_valid_invalid_range_and_timeout() {
     assert!((i.road_friction.unwrap() - 0.8).abs() < 1e-9);
     assert_eq!(i.can_faults & fault::FRICTION_STALE, 0);
     assert_eq!(b.stats().friction_frames, 5);
+}
+
+/// A friction frame with raw field `raw` (valid bit set, E2E sealed).
+fn friction_frame(enc: &mut DriverEncoder, db: &Database, raw: u64) -> Frame {
+    let rf = *Layout::from_db(db).unwrap().friction.as_ref().unwrap();
+    let mut f = enc.road_friction(Some(1.0)).unwrap();
+    rf.friction.sig.set_raw_bits(&mut f.data, raw);
+    let e2e = rf.msg.e2e.unwrap();
+    let c = e2e.counter.raw_bits(&f.data) as u8;
+    e2e.seal(&mut f, c);
+    f
+}
+
+#[test]
+fn road_friction_above_the_chassis_range_is_clamped_and_counted_whatever_the_dbc_allows() {
+    // 1.8 on the wire (raw 180 at 0.01/bit): the default DBC allows 1.5; a DBC that allows 2
+    // still gets the chassis' 1.5, and the range error is counted by the bridge.
+    let wide = DEFAULT_DBC.replace(
+        "RF_Friction : 16|8@1+ (0.01,0) [0.05|1.5]",
+        "RF_Friction : 16|8@1+ (0.01,0) [0.05|2]",
+    );
+    assert_ne!(wide, DEFAULT_DBC);
+    for dbc in [DEFAULT_DBC, wide.as_str()] {
+        let db = Database::parse(dbc).unwrap();
+        let mut b = Bridge::new(&db, &BridgeConfig::default()).unwrap();
+        let mut enc = DriverEncoder::new(&db).unwrap();
+        match b.on_frame(&friction_frame(&mut enc, &db, 180), MS) {
+            Some(InboundUpdate::RoadFriction { friction: Some(v) }) => {
+                assert_eq!(v, rt_core::chassis::slot::ROAD_FRICTION_RANGE.1)
+            }
+            u => panic!("{u:?}"),
+        }
+        assert_eq!(b.stats().range_errors, 1);
+        // 1.5 itself is a road.
+        b.on_frame(&friction_frame(&mut enc, &db, 150), 2 * MS);
+        assert_eq!(b.stats().range_errors, 1);
+    }
 }
 
 /// The default DBC as it was before RACK_LOAD, ROAD_FRICTION and RS_Velocity.
