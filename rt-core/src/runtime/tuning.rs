@@ -190,6 +190,9 @@ pub mod reject {
     pub const OUT_OF_RANGE: u32 = 2;
     /// `count` is 0 or above [`crate::bus::TUNING_MAX_CHANGES`].
     pub const BAD_COUNT: u32 = 3;
+    /// The run's change log ([`super::LOG_CAPACITY`] changes) has no room for the request:
+    /// a change that could not be recorded would make the run unreplayable.
+    pub const LOG_FULL: u32 = 4;
 
     /// A short text for a code.
     pub fn describe(code: u32) -> &'static str {
@@ -198,6 +201,7 @@ pub mod reject {
             UNKNOWN_KEY => "unknown parameter id",
             OUT_OF_RANGE => "value out of range",
             BAD_COUNT => "bad number of changes",
+            LOG_FULL => "the run's change log is full (restart the plant to change more)",
             _ => "unknown reason",
         }
     }
@@ -482,7 +486,7 @@ pub struct TuningLog {
     dropped: AtomicU64,
 }
 
-/// Changes a run records (more are counted in [`TuningLog::dropped`]).
+/// Changes a run records; a request beyond it is refused ([`reject::LOG_FULL`]).
 pub const LOG_CAPACITY: usize = 4096;
 
 impl Default for TuningLog {
@@ -540,7 +544,12 @@ impl TuningLog {
             .collect()
     }
 
-    /// Changes that did not fit.
+    /// Whether `n` more changes fit (the EPAS thread, the only writer).
+    fn has_room(&self, n: usize) -> bool {
+        self.len.load(Ordering::Relaxed) + n <= LOG_CAPACITY
+    }
+
+    /// Changes that did not fit (0: requests that would not fit are refused first).
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
@@ -632,6 +641,10 @@ impl LiveTuning {
             };
             self.state.result = code;
             self.state.rejected_index = i as u32;
+            return;
+        }
+        if !self.log.has_room(n) {
+            self.state.result = reject::LOG_FULL;
             return;
         }
         self.state.result = reject::NONE;
@@ -864,5 +877,53 @@ mod tests {
             assert!((v - w).abs() < 1e-12, "{seen:?}");
         }
         assert_eq!(seen[3], 1.4, "the ramp ends exactly on the target");
+    }
+
+    #[test]
+    fn a_request_the_change_log_cannot_hold_is_refused_whole() {
+        let config = PlantConfig::embedded_default();
+        let stepper = EpasStepper::new(&config, crate::cosim::Coupling::ZeroOrderHold, 1e-3, 1e-2);
+        let bus = Bus::new(&format!(
+            "steerplant-test-tuning-log-{}",
+            std::process::id()
+        ))
+        .unwrap();
+        let log = Arc::new(TuningLog::default());
+        let filler = TuningChange {
+            time_ns: 0,
+            step: 0,
+            request_seq: 0,
+            id: 0,
+            old: 1.0,
+            new: 1.0,
+            ramp_steps: 0,
+        };
+        for _ in 0..LOG_CAPACITY - 1 {
+            log.push(&filler);
+        }
+        let mut live = LiveTuning::new(&bus, &stepper, 0, log.clone()).unwrap();
+        let mut requests = bus.writer::<TuningRequestPayload>().unwrap();
+        let mut state = bus.reader::<TuningStatePayload>().unwrap();
+        let mut request = |live: &mut LiveTuning, count: u32, step: u64| {
+            let mut r = TuningRequestPayload {
+                count,
+                ..TuningRequestPayload::default()
+            };
+            r.values[..2].copy_from_slice(&[1.2, 1.3]);
+            let seq = requests.publish(r);
+            live.poll(step, 0);
+            let s = state.read();
+            assert_eq!(s.request_seq, seq);
+            s.result
+        };
+        // Two changes, one slot left: refused whole, nothing recorded or applied.
+        assert_eq!(request(&mut live, 2, 5), reject::LOG_FULL);
+        assert_eq!(log.changes().len(), LOG_CAPACITY - 1);
+        assert_eq!(live.params.targets()[0], 1.0);
+        // One change fits.
+        assert_eq!(request(&mut live, 1, 6), reject::NONE);
+        assert_eq!(log.changes().len(), LOG_CAPACITY);
+        assert_eq!(live.params.targets()[0], 1.2);
+        assert_eq!(log.dropped(), 0);
     }
 }
