@@ -29,9 +29,7 @@ use crate::bus::{
 use crate::config::{ConfigError, PlantConfig};
 use crate::cosim::EpasStepper;
 use crate::epas::mechanics::LiveDamping;
-use crate::epas::params::{
-    ASSIST_GAIN_SCALE_RANGE, FRICTION_COMP_TORQUE_RANGE, INERTIA_COMP_RANGE,
-};
+use crate::epas::params::ASSIST_GAIN_SCALE_RANGE;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -43,14 +41,35 @@ pub struct Tunable {
     pub key: &'static str,
     /// Unit.
     pub unit: &'static str,
-    /// Allowed range (inclusive), the configuration's (`f64::MAX`: only "not negative").
+    /// Allowed live range (inclusive): the configuration's, or within it where a live value
+    /// beyond would be a typo or an unstable plant ([`LIVE_CAP`], [`INERTIA_COMP_LIVE_RANGE`],
+    /// [`FRICTION_COMP_LIVE_RANGE`]).
     pub lo: f64,
     pub hi: f64,
     /// What it does to the steering feel.
     pub doc: &'static str,
 }
 
-const NON_NEGATIVE: (f64, f64) = (0.0, f64::MAX);
+/// The live range of a damping the configuration only requires to be `>= 0`: up to
+/// [`LIVE_CAP`] times its embedded default. Ample for a feel experiment (at 30x and at 0
+/// every damping's torque-step response at 10 and 100 km/h is bounded and free of
+/// oscillation: rt-core/tests/tuning_limits.rs); a larger live value is likelier a typo than
+/// an experiment. A configuration file still takes any non-negative value.
+pub const LIVE_CAP: f64 = 30.0;
+
+const fn up_to_cap(default: f64) -> (f64, f64) {
+    (0.0, LIVE_CAP * default)
+}
+
+/// Live `controller.inertia.inertia`, kg m^2: half of the 0.06 at which the torque-step
+/// response at 0 and 10 km/h turns into a limit cycle (with the default 10 Hz filter;
+/// rt-core/tests/tuning_limits.rs). The configuration takes up to 1 for stability studies.
+pub const INERTIA_COMP_LIVE_RANGE: (f64, f64) = (0.0, 0.03);
+/// Live `controller.friction.torque`, Nm: below half of the 4 at which the torque-step
+/// response at 0 km/h turns into a limit cycle (its slope at zero speed is a negative
+/// damping; rt-core/tests/tuning_limits.rs).
+/// The configuration takes up to 10.
+pub const FRICTION_COMP_LIVE_RANGE: (f64, f64) = (0.0, 1.5);
 
 const fn tunable(
     key: &'static str,
@@ -79,43 +98,43 @@ pub const TUNABLES: [Tunable; 8] = [
     tunable(
         "controller.damping.gain",
         "Nm s/rad",
-        NON_NEGATIVE,
+        up_to_cap(0.05),
         "active damping at standstill: a calmer, heavier return",
     ),
     tunable(
         "controller.damping.gain_per_speed",
         "Nm s/rad per m/s",
-        NON_NEGATIVE,
+        up_to_cap(0.01),
         "increase of the active damping with speed: high-speed calmness",
     ),
     tunable(
         "controller.inertia.inertia",
         "kg m^2",
-        INERTIA_COMP_RANGE,
+        INERTIA_COMP_LIVE_RANGE,
         "inertia compensation: a lighter-feeling rack on quick inputs",
     ),
     tunable(
         "controller.friction.torque",
         "Nm",
-        FRICTION_COMP_TORQUE_RANGE,
+        FRICTION_COMP_LIVE_RANGE,
         "friction compensation: less stiction felt at the wheel",
     ),
     tunable(
         "epas.column.torsion_bar_damping",
         "Nm s/rad",
-        NON_NEGATIVE,
+        up_to_cap(0.3),
         "torsion-bar damping of the mechanics",
     ),
     tunable(
         "epas.motor.damping",
         "Nm s/rad",
-        NON_NEGATIVE,
+        up_to_cap(3.3e-3),
         "viscous damping of the assist motor rotor",
     ),
     tunable(
         "epas.rack_friction.sigma2",
         "N s/m",
-        NON_NEGATIVE,
+        up_to_cap(300.0),
         "viscous friction of the rack",
     ),
 ];
@@ -253,12 +272,19 @@ pub fn validate_changes(config: &PlantConfig, changes: &[ParamChange]) -> Result
         .map(|c| (c.tunable().key, toml::Value::Float(c.value)))
         .collect();
     config.with_values(&values)?;
-    // The table's ranges are the ones the loop re-checks; they match the config's (tested).
+    // The table's ranges are the ones the loop re-checks: the config's or narrower (tested).
+    // No tunable takes part in a rule between keys, so the sender's configuration gives the
+    // running plant's verdict.
     for c in changes {
         if !in_table_range(c.id, c.value) {
+            let t = c.tunable();
             return Err(TuningError::Rejected {
                 seq: 0,
-                reason: format!("{} = {}: outside the live range", c.tunable().key, c.value),
+                reason: format!(
+                    "{} = {}: outside the live range (allowed {} ..= {} {}; a configuration \
+                     file takes more)",
+                    t.key, c.value, t.lo, t.hi, t.unit
+                ),
             });
         }
     }
@@ -836,7 +862,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn table_ranges_are_the_config_ranges() {
+    fn live_ranges_lie_within_the_config_ranges() {
         let config = PlantConfig::embedded_default();
         for (id, t) in TUNABLES.iter().enumerate() {
             let ok = |v: f64| {
@@ -849,11 +875,9 @@ mod tests {
                 )
             };
             ok(t.lo).unwrap_or_else(|e| panic!("{}: lo {}: {e}", t.key, t.lo));
-            if t.hi < f64::MAX {
-                ok(t.hi).unwrap_or_else(|e| panic!("{}: hi {}: {e}", t.key, t.hi));
-                let e = ok(t.hi * 1.01 + 1e-9).unwrap_err().to_string();
-                assert!(e.contains(t.key) && e.contains("allowed"), "{e}");
-            }
+            ok(t.hi).unwrap_or_else(|e| panic!("{}: hi {}: {e}", t.key, t.hi));
+            let e = ok(t.hi * 1.01 + 1e-9).unwrap_err().to_string();
+            assert!(e.contains(t.key) && e.contains("allowed"), "{e}");
             let e = ok(t.lo - 1e-3).unwrap_err().to_string();
             assert!(e.starts_with(t.key) && e.contains("allowed"), "{e}");
             assert!(ok(f64::NAN).is_err());

@@ -33,11 +33,7 @@ fn set_help() -> String {
          with any value out of range):\n",
     );
     for t in TUNABLES.iter() {
-        let range = if t.hi == f64::MAX {
-            format!(">= {}", t.lo)
-        } else {
-            format!("{} ..= {}", t.lo, t.hi)
-        };
+        let range = format!("{} ..= {}", t.lo, t.hi);
         s.push_str(&format!(
             "  {:<36} [{}] {range}: {}\n",
             t.key, t.unit, t.doc
