@@ -287,19 +287,20 @@ impl Link {
         }
         let mut wait_for_signal = None;
         let mut deadline = wake;
+        let mut backstop = 0;
         if let (Some(s), Some(timer)) = (&self.p.sync, &self.p.tick_timer) {
+            // The instant first: the EPAS stores its next one after counting the tick it
+            // published (Release/Acquire), so a new instant comes with its tick counted.
+            let next_tick = s.next_tick_ns();
             if s.pending() > 0 {
                 return;
             }
-            let next_tick = s.next_tick_ns();
-            if next_tick > now {
+            if next_tick > now && timer.set_at(deadline.min(next_tick)).is_ok() {
                 deadline = deadline.min(next_tick);
-                // The timer carries the exact instant; the relative timeout below is only a
-                // backstop one period later.
-                if timer.set_at(deadline).is_ok() {
-                    fds[n] = timer.as_raw_fd();
-                    n += 1;
-                }
+                fds[n] = timer.as_raw_fd();
+                n += 1;
+                // The timer carries the exact instant; the relative timeout is a backstop.
+                backstop = self.p.period_ns;
             } else if s.arm_wake() {
                 fds[n] = s.event_fd();
                 n += 1;
@@ -308,11 +309,6 @@ impl Link {
                 return;
             }
         }
-        let backstop = if wait_for_signal.is_none() && n > 0 && deadline < wake {
-            self.p.period_ns
-        } else {
-            0
-        };
         if n == 0 {
             self.clock.sleep_until_ns(deadline);
         } else if deadline > now {

@@ -113,6 +113,8 @@ impl TickSync {
     /// After the wait, call [`disarm_wake`](Self::disarm_wake).
     #[inline]
     pub fn arm_wake(&self) -> bool {
+        // A signal the EPAS sent as the last wait ended would end this one at once.
+        self.wake.drain();
         self.consumer_waiting.store(true, Ordering::SeqCst);
         if self.pending() > 0 {
             self.consumer_waiting.store(false, Ordering::SeqCst);
