@@ -286,10 +286,30 @@ impl Layout {
                 let mut friction = c.scaled("RF_Friction", Dimension::Ratio)?;
                 // A DBC that allows more than the chassis takes: the bridge clamps to what the
                 // chassis takes and counts a range error, rather than the chassis clamping
-                // unseen.
+                // unseen. The range is in the DBC's unit (a ratio or %).
                 let (lo, hi) = rt_core::chassis::slot::ROAD_FRICTION_RANGE;
-                friction.sig.min = friction.sig.min.max(lo);
-                friction.sig.max = friction.sig.max.min(hi);
+                let s = &mut friction.sig;
+                // In the DBC's unit, on the signal's own grid (raw * factor + offset), so
+                // that 0.05 and 1.5 themselves are in range.
+                let on_grid = |v: f64, round: fn(f64) -> f64| {
+                    round((v / friction.si - s.offset) / s.factor) * s.factor + s.offset
+                };
+                let (lo_dbc, hi_dbc) = (
+                    on_grid(lo, |r| (r - 1e-9).ceil()),
+                    on_grid(hi, |r| (r + 1e-9).floor()),
+                );
+                s.min = s.min.max(lo_dbc);
+                s.max = s.max.min(hi_dbc);
+                if s.min > s.max {
+                    return Err(c.db.error(
+                        &c.m.name,
+                        Some("RF_Friction"),
+                        format!(
+                            "its range does not overlap the chassis' road friction range \
+                             {lo} ..= {hi}"
+                        ),
+                    ));
+                }
                 Some(FrictionLayout {
                     msg: c.msg()?,
                     friction,

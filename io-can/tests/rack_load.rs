@@ -176,6 +176,43 @@ fn road_friction_above_the_chassis_range_is_clamped_and_counted_whatever_the_dbc
     }
 }
 
+#[test]
+fn road_friction_in_percent_is_narrowed_in_its_own_unit() {
+    let line = "RF_Friction : 16|8@1+ (0.01,0) [0.05|1.5] \"\"";
+    assert!(DEFAULT_DBC.contains(line));
+    let percent = DEFAULT_DBC.replace(line, "RF_Friction : 16|8@1+ (1,0) [0|200] \"%\"");
+    let db = Database::parse(&percent).unwrap();
+    let mut b = Bridge::new(&db, &BridgeConfig::default()).unwrap();
+    let mut enc = DriverEncoder::new(&db).unwrap();
+    let mut got = |raw: u64, t: u64| {
+        let v = match b.on_frame(&friction_frame(&mut enc, &db, raw), t) {
+            Some(InboundUpdate::RoadFriction { friction: Some(v) }) => v,
+            u => panic!("{u:?}"),
+        };
+        (v, b.stats().range_errors)
+    };
+    // 5 % and 150 % are the chassis' ends: no range error; 180 % and 2 % are clamped.
+    let near = |(v, e): (f64, u64), want: f64, errors: u64| {
+        assert!(
+            (v - want).abs() < 1e-12 && e == errors,
+            "{v} ({e} range errors)"
+        )
+    };
+    near(got(5, MS), 0.05, 0);
+    near(got(150, 2 * MS), 1.5, 0);
+    near(got(180, 3 * MS), 1.5, 1);
+    near(got(2, 4 * MS), 0.05, 2);
+    // A range that misses the chassis' altogether is refused, naming the signal.
+    let apart = DEFAULT_DBC.replace(line, "RF_Friction : 16|8@1+ (1,0) [160|200] \"%\"");
+    let e = Bridge::new(&Database::parse(&apart).unwrap(), &BridgeConfig::default())
+        .expect_err("refused")
+        .to_string();
+    assert!(
+        e.contains("RF_Friction") && e.contains("does not overlap"),
+        "{e}"
+    );
+}
+
 /// The default DBC as it was before RACK_LOAD, ROAD_FRICTION and RS_Velocity.
 fn old_dbc() -> String {
     let mut out = Vec::new();
