@@ -885,6 +885,27 @@ mod tests {
     }
 
     #[test]
+    fn damping_caps_are_30x_the_embedded_defaults() {
+        let config = PlantConfig::embedded_default();
+        let stepper = EpasStepper::new(&config, crate::cosim::Coupling::ZeroOrderHold, 1e-3, 1e-2);
+        for key in [
+            "controller.damping.gain",
+            "controller.damping.gain_per_speed",
+            "epas.column.torsion_bar_damping",
+            "epas.motor.damping",
+            "epas.rack_friction.sigma2",
+        ] {
+            let id = tunable_id(key).unwrap();
+            let (t, default) = (&TUNABLES[id as usize], value_of(&stepper, id));
+            assert!(
+                (t.hi - LIVE_CAP * default).abs() <= 1e-12 * t.hi,
+                "{key}: cap {} vs {LIVE_CAP} x default {default}",
+                t.hi
+            );
+        }
+    }
+
+    #[test]
     fn ramp_is_linear_and_ends_on_the_target() {
         let config = PlantConfig::embedded_default();
         let mut stepper =
