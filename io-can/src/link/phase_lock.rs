@@ -24,20 +24,26 @@ pub struct PhaseLockConfig {
     pub period_ns: u64,
     /// Wanted lead of a frame before its tick, ns.
     pub margin_ns: u64,
-    /// A window median within this is locked (no move), ns.
+    /// A window median within this acquires the lock (no move), ns.
     pub deadband_ns: u64,
+    /// Once locked, a window median within this keeps the lock and does not move the grid,
+    /// ns: hysteresis against the window-to-window wander of a simulator's send times.
+    pub hold_ns: u64,
     /// No frame for this long: searching again, ns.
     pub lost_after_ns: u64,
 }
 
 impl PhaseLockConfig {
-    /// The defaults around a period and a margin: 10 us deadband (small against the
-    /// simulator's send jitter), lost after 100 ms without frames.
+    /// The defaults around a period and a margin: locked within 10 us, held within 30 us (the
+    /// medians of 32-frame windows from the loopback emulator on this VM wander by more than
+    /// 10 us: with one band the lock was lost and retaken 11-23 times in 5-10 s runs), lost
+    /// after 100 ms without frames.
     pub fn new(period_ns: u64, margin_ns: u64) -> Self {
         Self {
             period_ns,
             margin_ns,
             deadband_ns: 10_000,
+            hold_ns: 30_000,
             lost_after_ns: 100_000_000,
         }
     }
@@ -135,7 +141,12 @@ impl PhaseLock {
         sorted.sort_unstable();
         let median = sorted[WINDOW / 2];
         self.median_error_ns = median;
-        if median.unsigned_abs() <= self.cfg.deadband_ns {
+        let band = if self.state == LockState::Locked {
+            self.cfg.hold_ns
+        } else {
+            self.cfg.deadband_ns
+        };
+        if median.unsigned_abs() <= band {
             if self.state != LockState::Locked {
                 self.acquisitions += 1;
                 self.first_lock_ns.get_or_insert(now_ns);
@@ -284,6 +295,26 @@ mod tests {
         assert!(lock.losses() <= 1, "lost the lock {} times", lock.losses());
         let late = leads[500..].iter().filter(|l| **l > 500_000).count();
         assert!(late < 30, "{late} frames waited more than half a period");
+    }
+
+    #[test]
+    fn a_wandering_median_within_the_hold_band_keeps_the_lock() {
+        // The send times wander +-15 us every two windows: locked once, never lost, and the
+        // grid does not chase the wander. A step of 50 us then moves it and re-locks.
+        let wander = |k: u64| {
+            if (k / 64).is_multiple_of(2) {
+                15_000
+            } else {
+                -15_000
+            }
+        };
+        let (lock, _) = simulate(400_000, wander, 2_000);
+        assert_eq!(lock.state(), LockState::Locked);
+        assert_eq!((lock.acquisitions(), lock.losses()), (1, 0));
+        let step = |k: u64| if k < 1_000 { 0 } else { 50_000 };
+        let (lock, leads) = simulate(400_000, step, 2_000);
+        assert_eq!((lock.acquisitions(), lock.losses()), (2, 1));
+        assert!(leads[1_900..].iter().all(|l| (l - 100_000).abs() <= 10_000));
     }
 
     #[test]
