@@ -286,11 +286,10 @@ impl Layout {
                 let mut friction = c.scaled("RF_Friction", Dimension::Ratio)?;
                 // A DBC that allows more than the chassis takes: the bridge clamps to what the
                 // chassis takes and counts a range error, rather than the chassis clamping
-                // unseen. The range is in the DBC's unit (a ratio or %).
+                // unseen. Narrowed in the DBC's unit (a ratio or %) on the signal's raw grid,
+                // so that 0.05 and 1.5 themselves are in range.
                 let (lo, hi) = rt_core::chassis::slot::ROAD_FRICTION_RANGE;
                 let s = &mut friction.sig;
-                // In the DBC's unit, on the signal's own grid (raw * factor + offset), so
-                // that 0.05 and 1.5 themselves are in range.
                 let on_grid = |v: f64, round: fn(f64) -> f64| {
                     round((v / friction.si - s.offset) / s.factor) * s.factor + s.offset
                 };
