@@ -376,11 +376,7 @@ fn a_pythonfmu_chassis_fills_the_slot() {
     // fmi2Terminate (FMI 2.0 allows it only once initialised).
     let marker = dir.path().join("terminate-called");
     let script = dir.path().join("fails_init.py");
-    std::fs::write(
-        &script,
-        FAILS_INIT.replace("MARKER", &marker.display().to_string()),
-    )
-    .unwrap();
+    std::fs::write(&script, fails_init_script(&marker)).unwrap();
     let o = Command::new("python3")
         .args(["-m", "pythonfmu", "build", "-f"])
         .arg(&script)
@@ -400,31 +396,27 @@ fn a_pythonfmu_chassis_fills_the_slot() {
     );
 }
 
-/// A PythonFMU slave whose exit from initialisation fails; `terminate` leaves a marker file.
-const FAILS_INIT: &str = r#"
-from pythonfmu import Fmi2Causality, Fmi2Slave, Real
-
-
-class FailsInit(Fmi2Slave):
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.rack_position = 0.0
-        self.rack_velocity = 0.0
-        self.vehicle_speed = 0.0
-        self.tie_rod_force = 0.0
-        for name in ("rack_position", "rack_velocity", "vehicle_speed"):
-            self.register_variable(Real(name, causality=Fmi2Causality.input))
-        self.register_variable(Real("tie_rod_force", causality=Fmi2Causality.output))
-
-    def exit_initialization_mode(self):
-        raise RuntimeError("refusing to initialise")
-
-    def terminate(self):
-        open("MARKER", "w").close()
-
-    def do_step(self, current_time, step_size):
-        return True
-"#;
+/// tests/rack_spring.py's slave renamed `FailsInit`, whose exit from initialisation fails and
+/// whose `terminate` leaves a marker file at `marker`.
+fn fails_init_script(marker: &Path) -> String {
+    let spring = std::fs::read_to_string(RACK_SPRING).unwrap();
+    let renamed = spring.replace(
+        "class RackSpring(Fmi2Slave):",
+        "class FailsInit(Fmi2Slave):",
+    );
+    assert_ne!(
+        renamed, spring,
+        "tests/rack_spring.py no longer defines RackSpring"
+    );
+    format!(
+        "{renamed}\n\
+         \x20   def exit_initialization_mode(self):\n\
+         \x20       raise RuntimeError(\"refusing to initialise\")\n\n\
+         \x20   def terminate(self):\n\
+         \x20       open({:?}, \"w\").close()\n",
+        marker.display().to_string()
+    )
+}
 
 /// The exported FMU's archive with `edit` applied to its entries.
 fn edited_fmu(
