@@ -23,7 +23,7 @@
 //! skip, and a failure in CI.
 
 use std::net::TcpListener;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
 use test_support::ScratchDir;
@@ -70,6 +70,66 @@ fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
+}
+
+/// A plant with the zenoh gateway on a free local port, started for `duration` on its own
+/// bus prefix, and the files the test reads back (all in `dir`).
+struct ZenohPlant {
+    /// Removed when the test ends.
+    _dir: ScratchDir,
+    prefix: String,
+    endpoint: String,
+    run_json: PathBuf,
+    zenoh_out: PathBuf,
+    iox2_out: PathBuf,
+    child: Child,
+}
+
+fn zenoh_plant(name: &str, duration: &str, extra: &[&str]) -> ZenohPlant {
+    let dir = ScratchDir::new(&format!("zenoh-{name}"));
+    let prefix = format!("z{name}{}", std::process::id());
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let run_json = dir.join("run.json");
+    let out = dir.join("run");
+    let mut args = vec![
+        "--duration",
+        duration,
+        "--bus-prefix",
+        &prefix,
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        run_json.to_str().unwrap(),
+        "--zenoh",
+        &endpoint,
+    ];
+    args.extend(extra);
+    let child = plant(&args);
+    let (zenoh_out, iox2_out) = (dir.join("zenoh.json"), dir.join("iox2.json"));
+    ZenohPlant {
+        _dir: dir,
+        prefix,
+        endpoint,
+        run_json,
+        zenoh_out,
+        iox2_out,
+        child,
+    }
+}
+
+/// examples/python/iox2_read.py on the plant's blackboards for `secs` seconds.
+fn iox2_reader(p: &ZenohPlant, secs: &str) -> Child {
+    python(
+        "iox2_read.py",
+        &[
+            "--prefix".into(),
+            p.prefix.clone(),
+            "--duration".into(),
+            secs.into(),
+            "--out".into(),
+            p.iox2_out.to_str().unwrap().into(),
+        ],
+    )
 }
 
 fn plant(args: &[&str]) -> Child {
@@ -120,44 +180,16 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
         return;
     }
     let _one = PLANT.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = ScratchDir::new("zenoh-drive");
-    let prefix = format!("zdrive{}", std::process::id());
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let run_json = dir.join("run.json");
-    let p = plant(&[
-        "--duration",
-        "17s",
-        "--bus-prefix",
-        &prefix,
-        "--out",
-        dir.join("run").to_str().unwrap(),
-        "--json",
-        run_json.to_str().unwrap(),
-        "--zenoh",
-        &ep,
-        "--zenoh-accept-commands",
-    ]);
+    let zp = zenoh_plant("drive", "17s", &["--zenoh-accept-commands"]);
     let s = |v: &str| v.to_string();
-    let zout = dir.join("zenoh.json");
-    let iout = dir.join("iox2.json");
-    let reader = python(
-        "iox2_read.py",
-        &[
-            s("--prefix"),
-            prefix.clone(),
-            s("--duration"),
-            s("15"),
-            s("--out"),
-            iout.to_str().unwrap().into(),
-        ],
-    );
+    let reader = iox2_reader(&zp, "15");
     let client = python(
         "zenoh_client.py",
         &[
             s("--connect"),
-            ep.clone(),
+            zp.endpoint.clone(),
             s("--prefix"),
-            prefix.clone(),
+            zp.prefix.clone(),
             s("--torque-profile"),
             s("3:4,-3:4"),
             s("--duration"),
@@ -167,14 +199,14 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
             s("--param"),
             s(r#"{"controller.assist_gain_scale": 9}"#),
             s("--out"),
-            zout.to_str().unwrap().into(),
+            zp.zenoh_out.to_str().unwrap().into(),
         ],
     );
     finish("zenoh_client.py", client);
     finish("iox2_read.py", reader);
-    finish("steerplant run", p);
+    finish("steerplant run", zp.child);
 
-    let z = json(&zout);
+    let z = json(&zp.zenoh_out);
     let epas = z["epas"].as_array().unwrap();
     // [rx_ns, step, swa, torsion_bar_torque, phase, swa_rate]; phase 0: +3 N m, 1: -3 N m, 2:
     // stopped.
@@ -258,7 +290,7 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     );
 
     // iceoryx2 from Python: the gateway's commands on the bus, and the same SWA per step.
-    let i = json(&iout);
+    let i = json(&zp.iox2_out);
     let cmds: Vec<(f64, u64)> = i["driver_commands"]
         .as_array()
         .unwrap()
@@ -311,7 +343,7 @@ fn a_python_zenoh_peer_steers_the_plant_and_its_torque_fades_when_it_stops() {
     }
     assert!(common > 50, "only {common} EPAS steps seen by both paths");
 
-    let r = json(&run_json);
+    let r = json(&zp.run_json);
     let g = &r["zenoh"];
     assert_eq!(g["accept_commands"], true, "{g}");
     // 6 s at 50 Hz: 300 sent (Python's sleep makes it fewer).
@@ -337,62 +369,35 @@ fn without_accept_commands_a_remote_torque_never_reaches_the_plant() {
         return;
     }
     let _one = PLANT.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = ScratchDir::new("zenoh-readonly");
-    let prefix = format!("zro{}", std::process::id());
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let run_json = dir.join("run.json");
-    let p = plant(&[
-        "--duration",
-        "5s",
-        "--bus-prefix",
-        &prefix,
-        "--out",
-        dir.join("run").to_str().unwrap(),
-        "--json",
-        run_json.to_str().unwrap(),
-        "--zenoh",
-        &ep,
-    ]);
+    let zp = zenoh_plant("ro", "5s", &[]);
     let s = |v: &str| v.to_string();
-    let zout = dir.join("zenoh.json");
-    let iout = dir.join("iox2.json");
-    let reader = python(
-        "iox2_read.py",
-        &[
-            s("--prefix"),
-            prefix.clone(),
-            s("--duration"),
-            s("3"),
-            s("--out"),
-            iout.to_str().unwrap().into(),
-        ],
-    );
+    let reader = iox2_reader(&zp, "3");
     let client = python(
         "zenoh_client.py",
         &[
             s("--connect"),
-            ep,
+            zp.endpoint.clone(),
             s("--prefix"),
-            prefix.clone(),
+            zp.prefix.clone(),
             s("--torque-profile"),
             s("10:1.5"),
             s("--duration"),
             s("2"),
             s("--out"),
-            zout.to_str().unwrap().into(),
+            zp.zenoh_out.to_str().unwrap().into(),
         ],
     );
     finish("zenoh_client.py", client);
     finish("iox2_read.py", reader);
-    finish("steerplant run", p);
+    finish("steerplant run", zp.child);
 
-    let i = json(&iout);
+    let i = json(&zp.iox2_out);
     assert_eq!(
         i["driver_commands"].as_array().unwrap().len(),
         0,
         "a driver command was written"
     );
-    let z = json(&zout);
+    let z = json(&zp.zenoh_out);
     let st = &z["status"].as_array().unwrap().last().unwrap()[2];
     assert_eq!(
         (st["accept_commands"].clone(), st["remote_driver"].clone()),
@@ -413,7 +418,7 @@ fn without_accept_commands_a_remote_torque_never_reaches_the_plant() {
         lo < -0.1 && hi > 0.1,
         "SWA range {lo}..{hi} rad under the sine scenario"
     );
-    let r = json(&run_json);
+    let r = json(&zp.run_json);
     assert_eq!(r["zenoh"]["driver_commands_accepted"], 0);
     assert_eq!(r["driver"], "scenario");
 }
