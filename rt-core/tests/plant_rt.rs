@@ -12,14 +12,14 @@ use rt_core::cosim::{self, Coupling};
 use rt_core::epas::EpasOutput;
 use rt_core::runtime::alloc::{self, CountingAllocator};
 use rt_core::runtime::plant::{
-    fault, run_plant, spawn_chassis, spawn_epas, ChassisCounters, ChassisStart, EpasCounters,
-    EpasObserver, PlantRunOptions, PlantRunReport, PlantSetup,
+    fault, run_plant, spawn_chassis, spawn_epas, step_recorder, ChassisCounters, ChassisStart,
+    EpasCounters, EpasObserver, PlantRunOptions, PlantRunReport, PlantSetup, StepRecord,
 };
 use rt_core::runtime::timer::monotonic_now_ns;
 use rt_core::runtime::LoopHandle;
 use rt_core::scenario::Scenario;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::Receiver;
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::time::Duration;
@@ -38,43 +38,20 @@ fn prefix(name: &str) -> String {
     format!("sp-test-{}-{name}", std::process::id())
 }
 
-/// (stamp, swa bits, rack velocity bits) per EPAS model step, into a buffer reserved up
-/// front; handed back through a channel when the loop drops its observer (after the loop,
-/// outside allocation accounting).
-type Record = (u64, u64, u64);
-
-struct Recorder {
-    buf: Vec<Record>,
-    tx: Sender<Vec<Record>>,
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        let _ = self.tx.send(std::mem::take(&mut self.buf));
-    }
-}
-
-/// Records every step; with `stall`, the EPAS thread sleeps `stall.1` after step `stall.0`
-/// (a platform stall, injected).
+/// Records every step ([`step_recorder`]); with `stall`, the EPAS thread sleeps `stall.1`
+/// after step `stall.0` (a platform stall, injected).
 fn recorder(
     capacity: usize,
     stall: Option<(u64, Duration)>,
-) -> (EpasObserver, Receiver<Vec<Record>>) {
-    let (tx, rx) = channel();
-    let mut r = Recorder {
-        buf: Vec::with_capacity(capacity),
-        tx,
-    };
+) -> (EpasObserver, Receiver<Vec<StepRecord>>) {
+    let (mut record, rx) = step_recorder(capacity);
     let obs: EpasObserver = Box::new(move |stamp: u64, o: &EpasOutput| {
         if let Some((at, d)) = stall {
             if stamp == at {
                 std::thread::sleep(d);
             }
         }
-        if r.buf.len() < r.buf.capacity() {
-            r.buf
-                .push((stamp, o.swa.to_bits(), o.rack_velocity.to_bits()));
-        }
+        record(stamp, o);
     });
     (obs, rx)
 }
@@ -83,7 +60,7 @@ fn rt_run(
     coupling: Coupling,
     seconds: f64,
     stall: Option<(u64, Duration)>,
-) -> (PlantRunReport, Vec<Record>) {
+) -> (PlantRunReport, Vec<StepRecord>) {
     let config = PlantConfig::embedded_default();
     let scenario = Scenario::resolve("sine").unwrap();
     let mut setup = PlantSetup::new(config, scenario);

@@ -16,48 +16,17 @@ use rt_core::chassis::slot::{sane_road_friction, ChassisModel};
 use rt_core::chassis::ChassisOutput;
 use rt_core::config::PlantConfig;
 use rt_core::cosim::{self, ChassisStepper, Coupling, EpasStepper};
-use rt_core::epas::EpasOutput;
 use rt_core::runtime::alloc::CountingAllocator;
-use rt_core::runtime::plant::{run_plant, EpasObserver, PlantRunOptions, PlantSetup};
+use rt_core::runtime::plant::{run_plant, step_recorder, PlantRunOptions, PlantSetup};
 use rt_core::runtime::tuning::{
     self, source, validate_changes, ParamChange, TuningChange, TuningClient, TuningError,
     TuningSchedule,
 };
 use rt_core::scenario::Scenario;
-use std::sync::mpsc::channel;
 use std::time::{Duration, Instant};
 
 #[global_allocator]
 static ALLOC: CountingAllocator = CountingAllocator;
-
-/// (stamp, swa bits, rack velocity bits) of every EPAS model step.
-type Record = (u64, u64, u64);
-
-struct Recorder {
-    buf: Vec<Record>,
-    tx: std::sync::mpsc::Sender<Vec<Record>>,
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        let _ = self.tx.send(std::mem::take(&mut self.buf));
-    }
-}
-
-fn recorder(capacity: usize) -> (EpasObserver, std::sync::mpsc::Receiver<Vec<Record>>) {
-    let (tx, rx) = channel();
-    let mut r = Recorder {
-        buf: Vec::with_capacity(capacity),
-        tx,
-    };
-    let obs: EpasObserver = Box::new(move |stamp: u64, o: &EpasOutput| {
-        if r.buf.len() < r.buf.capacity() {
-            r.buf
-                .push((stamp, o.swa.to_bits(), o.rack_velocity.to_bits()));
-        }
-    });
-    (obs, rx)
-}
 
 /// The offline Jacobi run of `cosim::run` (ZOH, CS-3 timing), built from the same steppers,
 /// with `changes` applied before the model steps they were recorded at. (swa, rack velocity)
@@ -138,7 +107,7 @@ fn plant_rt_live_change_applies_at_its_tick_and_replays_bit_for_bit() {
         setup.bus_prefix = bus_prefix.clone();
         let mut opts = PlantRunOptions::new(setup, Duration::from_secs(2));
         opts.out_dir = Some(dir.clone());
-        let (obs, rx) = recorder(10_000);
+        let (obs, rx) = step_recorder(10_000);
         opts.observer = Some(obs);
         let run = std::thread::spawn(move || run_plant(opts));
 

@@ -18,13 +18,11 @@ use io_fmi::package::ZipWriter;
 use rt_core::chassis::slot::{ChassisModel, SlotInput, StepFault};
 use rt_core::config::PlantConfig;
 use rt_core::cosim::{self, Coupling};
-use rt_core::epas::EpasOutput;
 use rt_core::runtime::alloc::{self, CountingAllocator};
-use rt_core::runtime::plant::{run_plant, EpasObserver, PlantRunOptions, PlantSetup};
+use rt_core::runtime::plant::{run_plant, step_recorder, PlantRunOptions, PlantSetup};
 use rt_core::scenario::Scenario;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::mpsc::channel;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use test_support::ScratchDir;
@@ -155,32 +153,6 @@ fn step_cost_and_allocations(config: &PlantConfig, path: &Path, fmi: &str) {
     assert!(fmu.step(&input(N + 1), DT2).is_ok());
 }
 
-type Record = (u64, u64, u64);
-
-fn recorder(capacity: usize) -> (EpasObserver, std::sync::mpsc::Receiver<Vec<Record>>) {
-    struct Rec {
-        buf: Vec<Record>,
-        tx: std::sync::mpsc::Sender<Vec<Record>>,
-    }
-    impl Drop for Rec {
-        fn drop(&mut self) {
-            let _ = self.tx.send(std::mem::take(&mut self.buf));
-        }
-    }
-    let (tx, rx) = channel();
-    let mut r = Rec {
-        buf: Vec::with_capacity(capacity),
-        tx,
-    };
-    let obs: EpasObserver = Box::new(move |stamp: u64, o: &EpasOutput| {
-        if r.buf.len() < r.buf.capacity() {
-            r.buf
-                .push((stamp, o.swa.to_bits(), o.rack_velocity.to_bits()));
-        }
-    });
-    (obs, rx)
-}
-
 #[test]
 fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -198,7 +170,7 @@ fn exported_chassis_fmu_in_the_rt_slot_is_bit_exact() {
             setup.bus_prefix = format!("sp-test-{}-slot{fmi}-{attempt}", std::process::id());
             setup.chassis_factory = io_fmi::import::chassis_factory_rt();
             let mut opts = PlantRunOptions::new(setup, Duration::from_secs(2));
-            let (obs, rx) = recorder(10_000);
+            let (obs, rx) = step_recorder(10_000);
             opts.observer = Some(obs);
             let r = run_plant(opts).expect("plant run with the FMU chassis");
             let rec = rx.recv_timeout(Duration::from_secs(5)).unwrap();
