@@ -57,6 +57,7 @@ const OPTIONS: &[(&str, &str, &str)] = &[
     ("warmup", "Faults", "DURATION"),
     ("amplitude", "Faults", "NM"),
     ("speed", "Faults", "KMH"),
+    ("lane-keep", "Faults", "NM"),
     ("tolerance-rel", "Faults", "FRACTION"),
     ("tolerance-deg", "Faults", "DEG"),
     ("rss-tolerance-kib", "Faults", "KIB"),
@@ -102,7 +103,8 @@ const EXAMPLES: &[(&str, &str)] = &[
         "steerplant soak                                  one round of every fault (90 s)
   steerplant soak --duration 30m --out out/soak30
   steerplant soak --duration 30s --faults cut100ms@10s,crc@20s
-  steerplant soak --can vcan0                      over vcan instead of the loopback",
+  steerplant soak --can vcan0                      over vcan instead of the loopback
+  steerplant soak --set can.profile=toyota_tss2    a car's EPS, with faults in its ECU's stream (120 s)",
     ),
     (
         "report",

@@ -5,7 +5,9 @@
 //! from, and the report must exist. Takes about 95 s. And a soak stopped by SIGINT says
 //! INTERRUPTED everywhere, judges what ran and exits non-zero (about 17 s). A soak without
 //! SCHED_FIFO rights fails on every real-time thread, each chassis incarnation's included, and
-//! leaves their set-up in platform.json (about 20 s).
+//! leaves their set-up in platform.json (about 20 s). With a car profile (Toyota, then
+//! Hyundai), the faults of its ECU's stream are judged on the EPS's own frames (about 50 s
+//! each).
 
 use serde_json::Value;
 use std::process::Command;
@@ -16,6 +18,13 @@ use std::time::{Duration, Instant};
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
+    // VmRSS steps up at the CPU-load fault (70 s) and the chassis restart (81 s), both in
+    // the last third of this 90 s run: +1448 to +2324 KiB in four runs at load 5-11 (not
+    // traced further; a leak would keep growing); the margin is 30 %.
+    run_soak_with(dir, &["--rss-tolerance-kib", "3072"])
+}
+
+fn run_soak_with(dir: &std::path::Path, extra: &[&str]) -> (std::process::Output, Value) {
     let _ = std::fs::remove_dir_all(dir);
     let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
         .args(["soak", "--status-every", "15s"])
@@ -35,10 +44,7 @@ fn run_soak(dir: &std::path::Path) -> (std::process::Output, Value) {
         .args(["--set", "runtime.chassis_allowed_deadline_misses=100"])
         .args(["--set", "runtime.epas_compute_budget_us=100"])
         .args(["--set", "runtime.chassis_compute_budget_us=500"])
-        // VmRSS steps up at the CPU-load fault (70 s) and the chassis restart (81 s), both in
-        // the last third of this 90 s run: +1448 to +2324 KiB in four runs at load 5-11 (not
-        // traced further; a leak would keep growing); the margin is 30 %.
-        .args(["--rss-tolerance-kib", "3072"])
+        .args(extra)
         .arg("--out")
         .arg(dir)
         .output()
@@ -66,35 +72,11 @@ fn soak_short_every_fault_once_all_invariants_pass() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = std::env::temp_dir().join(format!("steerplant-soak-short-{}", std::process::id()));
     let (mut out, mut j) = run_soak(&dir);
-    // A shared, non-real-time machine can stall on its own (the simulator silent for more than
-    // the 50 ms link timeout, the EPAS loop tens of periods late): such a run says so in
-    // `platform_stalls`. It, or a run whose only failures are the platform's latency verdicts
-    // (wake-up vs cyclictest, compute budget and overruns: wall time, which the VM stretches),
-    // is repeated once; the second run has to pass whole.
-    let failed_invariants = |j: &Value| -> Vec<String> {
-        j["invariants"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|i| i["pass"] == false)
-            .map(|i| i["name"].as_str().unwrap_or_default().to_string())
-            .collect()
-    };
-    let platform_only = |names: &[String]| {
-        !names.is_empty()
-            && names.iter().all(|n| {
-                ["wake-up", "caused by compute", "within budget"]
-                    .iter()
-                    .any(|p| n.contains(p))
-            })
-    };
-    let failed_first = failed_invariants(&j);
-    if j["verdict"] != "PASS"
-        && (j["platform_stalls"]["disturbed"] == true || platform_only(&failed_first))
-    {
+    if worth_another_run(&j) {
         println!(
-            "first soak disturbed by the platform (stalls {}; failed: {failed_first:?}), running it again",
-            j["platform_stalls"]
+            "first soak disturbed by the platform (stalls {}; failed: {:?}), running it again",
+            j["platform_stalls"],
+            failed_invariants(&j)
         );
         (out, j) = run_soak(&dir);
     }
@@ -129,12 +111,7 @@ fn soak_short_every_fault_once_all_invariants_pass() {
         2 * not_judged <= faults.len(),
         "{not_judged} faults not judged"
     );
-    let mut failed = Vec::new();
-    for i in j["invariants"].as_array().unwrap() {
-        if i["pass"] == false {
-            failed.push(format!("{}: {}", i["name"], i["figure"]));
-        }
-    }
+    let failed = failed_invariants(&j);
     assert!(
         failed.is_empty(),
         "failed invariants:\n{}",
@@ -175,6 +152,119 @@ fn soak_short_every_fault_once_all_invariants_pass() {
         .collect();
     assert_eq!(names, ["CAN link", "epas", "chassis", "chassis-2"]);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A shared, non-real-time machine can stall on its own (the simulator silent for more than
+/// the 50 ms link timeout, the EPAS loop tens of periods late): such a run says so in
+/// `platform_stalls`. It, or a run whose only failures are the platform's latency verdicts
+/// (wake-up vs cyclictest, compute budget and overruns: wall time, which the VM stretches),
+/// is repeated once; the second run has to pass whole.
+fn worth_another_run(j: &Value) -> bool {
+    let failed: Vec<String> = j["invariants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["pass"] == false)
+        .map(|i| i["name"].as_str().unwrap_or_default().to_string())
+        .collect();
+    let platform_only = !failed.is_empty()
+        && failed.iter().all(|n| {
+            ["wake-up", "caused by compute", "within budget"]
+                .iter()
+                .any(|p| n.contains(p))
+        });
+    j["verdict"] != "PASS" && (j["platform_stalls"]["disturbed"] == true || platform_only)
+}
+
+/// The failed invariants of a soak.json, with their figures.
+fn failed_invariants(j: &Value) -> Vec<String> {
+    j["invariants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["pass"] == false)
+        .map(|i| {
+            format!(
+                "{}: {}",
+                i["name"].as_str().unwrap_or_default(),
+                i["figure"]
+            )
+        })
+        .collect()
+}
+
+/// A car's EPS on the plant, the simulator also playing its lane-keeping ECU (a constant
+/// 1 Nm request): each fault in the ECU's stream (a 200 ms request cut, 3 requests with a
+/// broken checksum, a counter jump) is seen in the EPS's own frames as a temporary steering
+/// fault, withdraws the lane-keeping torque (the SWA moves: 3.6-4.5 deg measured), and is
+/// recovered from once the EPS engages again; a 1 s cut of the driver's stream must not fault
+/// the EPS; the EPS counts exactly what was injected. Both profiles, about 50 s each.
+#[test]
+fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for profile in ["toyota_tss2", "hyundai_classic"] {
+        let dir =
+            std::env::temp_dir().join(format!("steerplant-soak-{profile}-{}", std::process::id()));
+        let set = format!("can.profile={profile}");
+        let args = [
+            "--set",
+            set.as_str(),
+            "--duration",
+            "50s",
+            "--faults",
+            "ecucut@10s,ecucrc@20s,ecucounter@30s,cut1s@40s",
+        ];
+        let (mut out, mut j) = run_soak_with(&dir, &args);
+        if worth_another_run(&j) {
+            println!(
+                "{profile}: first soak disturbed by the platform ({:?}), running it again",
+                failed_invariants(&j)
+            );
+            (out, j) = run_soak_with(&dir, &args);
+        }
+        let faults = j["faults"].as_array().unwrap();
+        assert_eq!(faults.len(), 4, "{profile}");
+        for f in faults {
+            let ecu = f["kind"].as_str().unwrap().starts_with("ecu");
+            assert_eq!(f["detected"], true, "{profile}: {f}");
+            if !f["disturbed_by"].is_null() {
+                eprintln!("{profile}: {} not judged: {}", f["spec"], f["disturbed_by"]);
+                continue;
+            }
+            assert_eq!(f["counts_ok"], true, "{profile}: {f}");
+            assert_eq!(f["recovered"], true, "{profile}: {f}");
+            assert_eq!(f["eps_engaged"], true, "{profile}: {f}");
+            assert_eq!(f["eps_faults"], u64::from(ecu), "{profile}: {f}");
+            if ecu {
+                let moved = f["during_max_deg"].as_f64().unwrap();
+                assert!(moved > 1.5, "{profile}: the lane-keeping torque withdrawn moved the SWA by only {moved} deg: {f}");
+            }
+        }
+        let failed = failed_invariants(&j);
+        assert!(
+            failed.is_empty(),
+            "{profile}: failed invariants:\n{}",
+            failed.join("\n")
+        );
+        assert_eq!(j["verdict"], "PASS", "{profile}");
+        assert!(
+            out.status.success(),
+            "{profile}: soak exited with {}",
+            out.status
+        );
+        let car = &j["car"];
+        assert_eq!(car["profile"], profile);
+        assert_eq!(car["eps"]["temporary_faults"], 3, "{profile}: {car}");
+        assert_eq!(car["eps"]["permanent_faults"], 0, "{profile}: {car}");
+        assert_eq!(car["eps"]["state_at_end"], "Active", "{profile}: {car}");
+        let withheld = car["ecu"]["requests_withheld"].as_u64().unwrap();
+        // Each fault's 1 s hold withdraws about 100 requests at 100 Hz.
+        assert!(
+            (250..=400).contains(&withheld),
+            "{profile}: {withheld} requests withheld"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
 
 #[test]

@@ -38,7 +38,7 @@ pub use phase_lock::{LockState, PhaseLock, PhaseLockConfig};
 pub use record::{RecordSink, Recorder};
 
 use crate::candump::{self, Direction, Replay};
-use crate::profile::{self, CarEps};
+use crate::profile::{self, CarEps, CarEpsSummary};
 use crate::udp::{self, UdpCanTransport};
 use crate::{
     loopback_pair, BridgeConfig, BridgeStats, BusLoad, Database, LoopbackEnd, RxFilter,
@@ -308,6 +308,8 @@ pub struct CanLinkReport {
     pub rt_status: RtStatus,
     /// `runtime.chassis = "can"`: the chassis steps the link published from RACK_LOAD.
     pub chassis: Option<CanChassisStats>,
+    /// `can.profile`: what the car EPS did.
+    pub car: Option<CarEpsSummary>,
 }
 
 impl CanLinkReport {
@@ -374,6 +376,9 @@ impl CanLinkReport {
                 c.max_age_ms,
                 b.friction_frames
             ));
+        }
+        if let Some(car) = &self.car {
+            s.push_str(&format!("can {}\n", car.text()));
         }
         s.push_str(&format!(
             "can sync {}: {}; locked {} times, lost {}; time to lock {}; phase error while \
@@ -506,6 +511,7 @@ impl CanLink {
             allocations: summary.allocations,
             rt_status: self.status,
             chassis: summary.chassis,
+            car: summary.car,
         })
     }
 }

@@ -6,7 +6,7 @@ use super::phase_lock::{LockState, PhaseLock};
 use super::record::RecordSink;
 use super::{mode, us3, LinkLive, SyncReport};
 use crate::candump::{Direction, Replay};
-use crate::profile::{CarEps, EpsInputs, MAX_PROFILE_OUTPUTS};
+use crate::profile::{CarEps, CarEpsSummary, EpsInputs, MAX_PROFILE_OUTPUTS};
 use crate::{
     monotonic_ns, poll_readable, Bridge, BridgeStats, BusLoad, Frame, InboundUpdate, PlantOutputs,
     SignalDesc, Transport, TransportError, MAX_OUTPUT_FRAMES,
@@ -102,6 +102,7 @@ pub(crate) struct LinkSummary {
     pub allocations: u64,
     pub sync: SyncReport,
     pub chassis: Option<CanChassisStats>,
+    pub car: Option<CarEpsSummary>,
 }
 
 pub(crate) struct Link {
@@ -255,6 +256,7 @@ impl Link {
             allocations,
             sync,
             chassis: self.can_chassis.as_ref().map(CanChassis::stats),
+            car: self.p.car.as_ref().map(CarEps::summary),
         };
         self.p.latency.finish(monotonic_ns());
         summary

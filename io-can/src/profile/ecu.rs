@@ -91,6 +91,17 @@ impl RequestEncoder {
     pub fn skip(&mut self, n: u8) {
         self.counter = self.counter.wrapping_add(n);
     }
+
+    /// Breaks `f`'s checksum (fault injection: the EPS must drop the frame). A profile
+    /// without a checksum leaves the frame as it is and returns false.
+    pub fn corrupt_checksum(&self, f: &mut Frame) -> bool {
+        let Some(c) = self.msg.checksum else {
+            return false;
+        };
+        let good = c.raw_bits(&f.data);
+        c.set_raw_bits(&mut f.data, good ^ 1);
+        true
+    }
 }
 
 /// What the EPS's frames said so far, as the ECU reads them.

@@ -212,10 +212,11 @@ pub struct MessageSpec {
 }
 
 /// The EPS's states; the car reports each with its own code or flags.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[repr(u8)]
 pub enum EpsState {
     /// Ready, no lane-keeping request.
+    #[default]
     Ready = 0,
     /// Applying the lane-keeping request.
     Active = 1,
@@ -389,6 +390,43 @@ pub struct CarEpsStats {
     pub tx_frames: u64,
 }
 
+/// What a car EPS did over a run: its counters, its state at the end and why it last faulted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CarEpsSummary {
+    /// The profile's name.
+    pub profile: &'static str,
+    /// The counters.
+    pub stats: CarEpsStats,
+    /// The state at the end.
+    pub state: EpsState,
+    /// Why it last faulted (`None`: never).
+    pub last_fault: Option<FaultCause>,
+}
+
+impl CarEpsSummary {
+    /// One line for a summary table.
+    pub fn text(&self) -> String {
+        let s = &self.stats;
+        format!(
+            "car EPS {}: request frames {} (checksum errors {}, counter errors {}, dlc errors \
+             {}), dropouts {}, temporary faults {}, permanent faults {}, state at the end \
+             {:?}, last fault {}; EPS frames sent {}",
+            self.profile,
+            s.request_frames,
+            s.checksum_errors,
+            s.counter_errors,
+            s.dlc_errors,
+            s.dropouts,
+            s.temporary_faults,
+            s.permanent_faults,
+            self.state,
+            self.last_fault
+                .map_or("none".to_string(), |c| format!("{c:?}")),
+            s.tx_frames
+        )
+    }
+}
+
 /// Why the EPS last faulted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FaultCause {
@@ -509,6 +547,16 @@ impl CarEps {
     /// Counters.
     pub fn stats(&self) -> &CarEpsStats {
         &self.stats
+    }
+
+    /// Its counters, state and last fault cause.
+    pub fn summary(&self) -> CarEpsSummary {
+        CarEpsSummary {
+            profile: self.profile.name,
+            stats: self.stats,
+            state: self.state,
+            last_fault: self.cause,
+        }
     }
 
     /// The receive time of the newest request frame the applied torque reflects.

@@ -303,3 +303,34 @@ fn the_ecu_reads_back_the_eps_frames_of_either_profile() {
         assert!(!reader.on_frame(&Frame::new(0x123, &[0; 8]).unwrap()));
     }
 }
+
+#[test]
+fn a_corrupted_request_checksum_is_rejected_by_each_profiles_eps_and_counted() {
+    for p in PROFILES {
+        let mut eps = CarEps::new(p).unwrap();
+        let mut ecu = RequestEncoder::new(p).unwrap();
+        let still = EpsInputs::default();
+        run(&mut eps, &mut ecu, 0, 100, still, |_| (100.0, true));
+        assert_eq!(eps.state(), EpsState::Active, "{}", p.name);
+        let mut f = ecu.encode(100.0, true);
+        assert!(ecu.corrupt_checksum(&mut f), "{}", p.name);
+        assert_eq!(
+            eps.on_frame(&f, 100 * MS),
+            Err(RequestReject::Checksum),
+            "{}",
+            p.name
+        );
+        let s = eps.summary();
+        assert_eq!(
+            (s.stats.checksum_errors, s.stats.temporary_faults, s.state),
+            (1, 1, EpsState::TemporaryFault),
+            "{}",
+            p.name
+        );
+        assert_eq!(s.last_fault, Some(FaultCause::Checksum));
+        // The next good frame follows a lost counter value: one counter error too.
+        run(&mut eps, &mut ecu, 101, 10, still, |_| (0.0, false));
+        assert_eq!(eps.summary().stats.counter_errors, 1, "{}", p.name);
+        assert!(eps.summary().text().contains("checksum errors 1"));
+    }
+}

@@ -4,11 +4,16 @@
 //! with the car's counter, checksum and rate, and the EPS's frames are read back as the car's
 //! code reads them (io-can's [`EpsReader`]).
 //!
+//! As openpilot's controlsd does (`CC.latActive = ... and not CS.steerFaultTemporary and not
+//! CS.steerFaultPermanent`), the ECU withdraws its request (request bit clear, zero torque)
+//! while the EPS reports a steering fault, and asks again once the EPS reports it ready: a
+//! temporary fault then clears after the EPS's hold.
+//!
 //! It also measures, once, from the first active request of at least [`STEP_NM`]: the time to
 //! the first EPS frame that reports the torque applied, and the time until the EPS's angle
 //! has moved [`MOVED_DEG`] (the torque-to-angle latency as the ECU sees it).
 
-use io_can::profile::{CarProfile, EpsReader, EpsReport, RequestEncoder};
+use io_can::profile::{CarProfile, EpsReader, EpsReport, EpsState, RequestEncoder};
 use io_can::Frame;
 
 /// The request that starts the latency measurement, Nm.
@@ -29,6 +34,8 @@ pub struct EcuStats {
     pub requests_active: u64,
     /// The largest |request| sent, Nm.
     pub request_max_nm: f64,
+    /// Requests sent inactive because the EPS reported a steering fault.
+    pub requests_withheld: u64,
     /// The EPS's frames as read.
     pub eps: EpsReport,
     /// First active request of at least [`STEP_NM`] -> first EPS frame reporting the torque, ns.
@@ -82,7 +89,12 @@ impl Ecu {
             return None;
         }
         self.next_due_ns = (self.next_due_ns + period).max(now_ns + period / 2);
-        let (nm, active) = request;
+        let faulted = matches!(
+            self.reader.report().state,
+            Some(EpsState::TemporaryFault | EpsState::PermanentFault)
+        );
+        let (nm, active) = if faulted { (0.0, false) } else { request };
+        self.stats.requests_withheld += u64::from(faulted && request.1);
         let f = self.enc.encode_nm(nm, active);
         let s = &mut self.stats;
         s.requests_sent += 1;
@@ -96,6 +108,16 @@ impl Ecu {
             });
         }
         Some(f)
+    }
+
+    /// Skips `n` values of the request counter (fault injection).
+    pub fn skip_counter(&mut self, n: u8) {
+        self.enc.skip(n);
+    }
+
+    /// Breaks `f`'s checksum (fault injection); false when the profile's request has none.
+    pub fn corrupt_checksum(&self, f: &mut Frame) -> bool {
+        self.enc.corrupt_checksum(f)
     }
 
     /// Reads a received frame at `rx_ns`; returns whether it was one of the EPS's.
@@ -136,7 +158,7 @@ impl EcuStats {
         let ms =
             |v: Option<u64>| v.map_or("-".to_string(), |v| format!("{:.1} ms", v as f64 / 1e6));
         format!(
-            "ecu {}: requests sent {} ({} active, max {:.2} Nm); EPS frames {} (dlc {} checksum \
+            "ecu {}: requests sent {} ({} active, max {:.2} Nm, {} withheld at an EPS fault); EPS frames {} (dlc {} checksum \
              {} counter errors {}), state {:?} (seen {:#06b}), EPS torque {:+.2} Nm (min {:+.2}, \
              max {:+.2}), angle {:+.2} deg ({:+.2}..{:+.2}), override frames {}; request -> EPS frame {}, -> angle \
              moved {MOVED_DEG} deg {}",
@@ -144,6 +166,7 @@ impl EcuStats {
             self.requests_sent,
             self.requests_active,
             self.request_max_nm,
+            self.requests_withheld,
             e.frames,
             e.dlc_errors,
             e.checksum_errors,
@@ -171,6 +194,7 @@ impl EcuStats {
             "requests_sent": self.requests_sent,
             "requests_active": self.requests_active,
             "request_max_nm": self.request_max_nm,
+            "requests_withheld": self.requests_withheld,
             "eps_frames": e.frames,
             "eps_frames_per_message": e.per_message,
             "eps_dlc_errors": e.dlc_errors,

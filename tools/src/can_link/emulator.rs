@@ -40,6 +40,21 @@ pub enum TorqueSource {
         /// (t, torque, speed km/h or NaN).
         points: Vec<(f64, f64, f64)>,
     },
+    /// A pure sine of the driver's torque at a constant speed, with a constant lane-keeping
+    /// request when `lane_keep_nm` is given (the soak's source: periodic, so a fault-free
+    /// period is the reference for the next).
+    Sine {
+        /// Name for status lines.
+        name: String,
+        /// s.
+        period_s: f64,
+        /// Nm.
+        amplitude_nm: f64,
+        /// km/h.
+        speed_kmh: f64,
+        /// The external request, Nm, held active.
+        lane_keep_nm: Option<f64>,
+    },
 }
 
 /// One instant of the source.
@@ -108,7 +123,7 @@ impl TorqueSource {
     pub fn name(&self) -> &str {
         match self {
             TorqueSource::Scenario(s) => &s.name,
-            TorqueSource::Csv { name, .. } => name,
+            TorqueSource::Csv { name, .. } | TorqueSource::Sine { name, .. } => name,
         }
     }
 
@@ -117,6 +132,7 @@ impl TorqueSource {
         match self {
             TorqueSource::Scenario(s) => s.duration_s,
             TorqueSource::Csv { points, .. } => points.last().map_or(0.0, |p| p.0),
+            TorqueSource::Sine { period_s, .. } => *period_s,
         }
     }
 
@@ -156,6 +172,17 @@ impl TorqueSource {
                     adas: None,
                 }
             }
+            TorqueSource::Sine {
+                period_s,
+                amplitude_nm,
+                speed_kmh,
+                lane_keep_nm,
+                ..
+            } => SourceSample {
+                torque_nm: amplitude_nm * (std::f64::consts::TAU * t / period_s).sin(),
+                speed_mps: Some(speed_kmh / 3.6),
+                adas: lane_keep_nm.map(|nm| (nm, true)),
+            },
         }
     }
 }
@@ -261,6 +288,12 @@ struct FaultState {
     injected_rl_skip: AtomicU64,
     injected_rl_range: AtomicU64,
     rl_pauses: AtomicU64,
+    ecu_cut_until_ns: AtomicU64,
+    ecu_crc: AtomicU32,
+    ecu_skip: AtomicU32,
+    injected_ecu_crc: AtomicU64,
+    injected_ecu_skip: AtomicU64,
+    ecu_cuts: AtomicU64,
 }
 
 /// Fault-injection hooks of a running [`DriveEmulator`] (`Send`, `Clone`). Each hook takes
@@ -291,6 +324,12 @@ pub struct Injected {
     pub rack_load_range: u64,
     /// RACK_LOAD pauses.
     pub rack_load_pauses: u64,
+    /// Car-profile torque requests sent with a broken checksum.
+    pub ecu_crc: u64,
+    /// Car-profile torque request counter jumps.
+    pub ecu_counter_jumps: u64,
+    /// Car-profile torque request stream cuts.
+    pub ecu_cuts: u64,
 }
 
 impl FaultHandle {
@@ -358,6 +397,27 @@ impl FaultHandle {
         self.0.rl_range_raw.store(raw, Ordering::Relaxed);
         self.0.rl_range.fetch_add(n, Ordering::Relaxed);
     }
+    /// Stops the car ECU's torque requests for `d` from now (its counter does not advance:
+    /// the ECU is silent, its frames are not lost). Longer than the EPS's dropout time: a
+    /// temporary steering fault.
+    pub fn cut_ecu(&self, d: Duration) {
+        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
+        self.0.ecu_cut_until_ns.store(until, Ordering::Relaxed);
+        self.0.ecu_cuts.fetch_add(1, Ordering::Relaxed);
+    }
+    /// True while the car ECU's requests are cut.
+    pub fn ecu_cut(&self) -> bool {
+        self.0.ecu_cut_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+    }
+    /// The next `n` car-profile torque requests go out with a broken checksum (the EPS drops
+    /// them, and faults if it was engaged).
+    pub fn corrupt_ecu_checksum(&self, n: u32) {
+        self.0.ecu_crc.fetch_add(n, Ordering::Relaxed);
+    }
+    /// Skips `k` values of the car-profile request counter once (a jump of k + 1).
+    pub fn jump_ecu_counter(&self, k: u8) {
+        self.0.ecu_skip.store(u32::from(k), Ordering::Relaxed);
+    }
     /// What was injected so far.
     pub fn injected(&self) -> Injected {
         let s = &self.0;
@@ -372,6 +432,9 @@ impl FaultHandle {
             rack_load_counter_jumps: s.injected_rl_skip.load(Ordering::Relaxed),
             rack_load_range: s.injected_rl_range.load(Ordering::Relaxed),
             rack_load_pauses: s.rl_pauses.load(Ordering::Relaxed),
+            ecu_crc: s.injected_ecu_crc.load(Ordering::Relaxed),
+            ecu_counter_jumps: s.injected_ecu_skip.load(Ordering::Relaxed),
+            ecu_cuts: s.ecu_cuts.load(Ordering::Relaxed),
         }
     }
 
@@ -862,10 +925,8 @@ impl<T: Transport> DriveEmulator<T> {
                 view.link_lost_after_cut_ns = None;
             }
             was_cut = cut;
-            if let (Some(ecu), Some(request)) = (self.ecu.as_mut(), s.adas) {
-                if let Some(f) = ecu.due(request, monotonic_ns()) {
-                    self.send(&f, &mut summary);
-                }
+            if let Some(f) = self.ecu_request(s.adas) {
+                self.send(&f, &mut summary);
             }
             if !cut && self.cfg.send_simulator {
                 let f = self.torque_frame(s.torque_nm);
@@ -951,6 +1012,26 @@ impl<T: Transport> DriveEmulator<T> {
         summary.ecu = self.ecu.as_ref().map(Ecu::stats);
         self.cfg.vehicle = vehicle;
         Ok(summary)
+    }
+
+    /// The car ECU's torque request due now, with the ECU-stream faults due applied; `None`
+    /// while its stream is cut (or without an ECU).
+    fn ecu_request(&mut self, request: Option<(f64, bool)>) -> Option<Frame> {
+        let (ecu, request) = (self.ecu.as_mut()?, request?);
+        if self.faults.ecu_cut() {
+            return None;
+        }
+        let st = self.faults.0.clone();
+        let k = st.ecu_skip.swap(0, Ordering::Relaxed);
+        if k > 0 {
+            ecu.skip_counter(k.min(255) as u8);
+            st.injected_ecu_skip.fetch_add(1, Ordering::Relaxed);
+        }
+        let mut f = ecu.due(request, monotonic_ns())?;
+        if FaultHandle::take(&st.ecu_crc) && ecu.corrupt_checksum(&mut f) {
+            st.injected_ecu_crc.fetch_add(1, Ordering::Relaxed);
+        }
+        Some(f)
     }
 
     /// RACK_LOAD with `force_n`, with the rack-load faults due applied.

@@ -3,16 +3,22 @@
 use crate::duration;
 use crate::soak::invariants::Tolerance;
 use crate::soak::run::{self, SoakOptions};
-use crate::soak::schedule::{FaultSchedule, Timing};
+use crate::soak::schedule::{FaultKind, FaultSchedule, Timing};
 use anyhow::{anyhow, bail, Result};
+use io_can::profile::CarProfile;
 use rt_core::config::PlantConfig;
 use rt_core::runtime::ChassisProvider;
 use std::path::PathBuf;
 use std::time::Duration;
 
 /// Default length: one round of the default schedule (84.8 s with the default timing, see
-/// `default_duration_holds_the_default_schedule`) and some slack.
-pub const DEFAULT_DURATION: &str = "90s";
+/// `default_duration_holds_the_default_schedule`) and some slack. With a car profile the
+/// round is longer (the ECU's stream faults): the default is then one round rounded up to
+/// whole 10 s ([`default_duration`]).
+pub const DEFAULT_DURATION: Duration = Duration::from_secs(90);
+/// The driver's sine amplitude, Nm; with a car profile the smaller one (see `--amplitude`).
+pub const DEFAULT_AMPLITUDE_NM: f64 = 3.0;
+pub const DEFAULT_AMPLITUDE_WITH_PROFILE_NM: f64 = 2.0;
 /// Exit status of a soak that ran to its end and failed an invariant.
 pub const EXIT_FAILED: i32 = 1;
 /// Exit status of a soak stopped by SIGINT/SIGTERM (128 + SIGINT, as a shell reports Ctrl-C).
@@ -21,9 +27,11 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 #[derive(clap::Args, Debug)]
 #[command(after_long_help = SPEC_HELP)]
 pub struct SoakArgs {
-    /// Length of the soak: `90s`, `30m`, `2h`, `1m30s` (a bare number is seconds).
-    #[arg(long, default_value = DEFAULT_DURATION, value_parser = duration::positive, allow_hyphen_values = true)]
-    pub duration: Duration,
+    /// Length of the soak: `90s`, `30m`, `2h`, `1m30s` (a bare number is seconds). Default: 90 s,
+    /// one round of the default schedule; with `can.profile` one round with the ECU's faults
+    /// (120 s with the default timing).
+    #[arg(long, value_parser = duration::positive, allow_hyphen_values = true)]
+    pub duration: Option<Duration>,
     /// Fault schedule `KIND[ARG]@TIME,...` (see below); `default`: rounds of every kind, spread over
     /// the run; `none`: no faults.
     #[arg(long, default_value = "default")]
@@ -56,12 +64,18 @@ pub struct SoakArgs {
     /// Time before the first fault.
     #[arg(long, default_value = "8s", value_parser = duration::non_negative, allow_hyphen_values = true)]
     pub warmup: Duration,
-    /// Sine amplitude, Nm.
-    #[arg(long, default_value_t = 3.0)]
-    pub amplitude: f64,
+    /// Sine amplitude, Nm. Default 3 Nm; with `can.profile` 2 Nm, whose steering rate stays
+    /// within the car EPS's fault limits (3 Nm reaches about 130 deg/s at the default 80 km/h,
+    /// beyond the Toyota EPS's 100 deg/s: it would fault every half period).
+    #[arg(long, allow_negative_numbers = true)]
+    pub amplitude: Option<f64>,
     /// Vehicle speed, km/h.
     #[arg(long, default_value_t = 80.0)]
     pub speed: f64,
+    /// With `can.profile`: the lane-keeping torque the car's ECU requests throughout, handwheel
+    /// Nm (held active; the EPS applies it up to the car's maximum).
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub lane_keep: f64,
     /// Recovery tolerance: RMS SWA difference <= REL x the reference's peak-to-peak + ABS deg.
     #[arg(long, default_value_t = 0.03)]
     pub tolerance_rel: f64,
@@ -89,6 +103,10 @@ Fault SPEC: comma-separated KIND[ARG]@TIME, TIME from the start of the soak.
   range[xN]      N DRIVER_TORQUE frames at 30 Nm, outside the DBC's +-25 Nm (default 3)
   chassis[<D>]   the chassis loop stopped and restarted after D (default 500ms)
   load[<D>]      a busy thread pinned to the EPAS core for D (default 2s)
+  rackload[<D>]  runtime.chassis = \"can\": the simulator's RACK_LOAD stopped for D (default 500ms)
+  ecucut[<D>]    can.profile: the car ECU's torque requests stopped for D (default 200ms, >= 100ms)
+  ecucrc[xN]     can.profile: N torque requests with a broken checksum (default 3, at most 4)
+  ecucounter[xK] can.profile: one jump of the torque request's counter (default 3, 1..=13)
 Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
   --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
 Each fault needs its active time + settle + one period + 0.1 s before the next one (the next
@@ -101,15 +119,40 @@ Exit status: 0 PASS; 1 FAIL (the failed invariants are printed); 2 an error (it 
 130 INTERRUPTED by SIGINT/SIGTERM: what ran is judged and written (soak.json, report) with the
 verdict INTERRUPTED, never PASS.";
 
+/// The default schedule's round for `config` (the chassis provider, the car profile).
+fn default_round(config: &PlantConfig) -> Vec<FaultKind> {
+    FaultKind::default_round(
+        config.runtime.chassis_provider() == ChassisProvider::Can,
+        car_profile(config).is_some(),
+    )
+}
+
+/// The car profile `can.profile` names (its errors are the CAN link's to report).
+fn car_profile(config: &PlantConfig) -> Option<&'static CarProfile> {
+    io_can::profile::by_name(&config.can.profile)
+}
+
+/// Without `--duration`: 90 s, or with a car profile one default round and its warm-up,
+/// rounded up to the next whole 10 s.
+pub fn default_duration(config: &PlantConfig, timing: &Timing) -> Duration {
+    if car_profile(config).is_none() {
+        return DEFAULT_DURATION;
+    }
+    let round = timing.warmup + FaultSchedule::round_length(&default_round(config), timing);
+    Duration::from_secs(round.as_secs() / 10 * 10 + 10)
+}
+
 /// The soak's options from its arguments (everything but the run itself).
 pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
-    let duration = args.duration;
     let timing = Timing {
         period: args.period,
         settle: args.settle,
         warmup: args.warmup,
         ..Timing::default()
     };
+    let duration = args
+        .duration
+        .unwrap_or_else(|| default_duration(config, &timing));
     if timing.period.as_millis() < 100 {
         bail!("--period must be at least 100 ms");
     }
@@ -125,10 +168,7 @@ pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
         );
     }
     let schedule = match args.faults.as_str() {
-        "default" if config.runtime.chassis_provider() == ChassisProvider::Can => {
-            FaultSchedule::default_over_can_for(duration, &timing)
-        }
-        "default" => FaultSchedule::default_for(duration, &timing),
+        "default" => FaultSchedule::rounds_of(default_round(config), duration, &timing),
         spec => FaultSchedule::parse(spec),
     }
     .map_err(|e| anyhow!("--faults: {e}"))?;
@@ -149,8 +189,14 @@ pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
         status_every: args.status_every,
         baseline,
         rss_tolerance_kib: args.rss_tolerance_kib,
-        amplitude_nm: args.amplitude,
+        amplitude_nm: args.amplitude.unwrap_or(if car_profile(config).is_some() {
+            DEFAULT_AMPLITUDE_WITH_PROFILE_NM
+        } else {
+            DEFAULT_AMPLITUDE_NM
+        }),
         speed_kmh: args.speed,
+        ecu: car_profile(config),
+        lane_keep_nm: args.lane_keep,
         command: std::env::args().collect::<Vec<_>>().join(" "),
         test_slow_epas: std::time::Duration::from_micros(args.test_slow_epas_us),
     })
@@ -223,6 +269,36 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("the schedule needs 84.8 s"), "{e}");
+    }
+
+    #[test]
+    fn with_a_car_profile_the_default_soak_holds_the_ecu_faults_too() {
+        let mut config = PlantConfig::embedded_default();
+        config.can.profile = "toyota_tss2".into();
+        let args = Cli::parse_from(["soak"]).soak;
+        let opts = options(&config, &args).expect("the defaults must work together");
+        // 84.8 s of the plain round + 29.0 s for the ECU's three faults, rounded up.
+        assert_eq!(opts.duration, Duration::from_secs(120));
+        assert_eq!(opts.schedule.events.len(), 12);
+        let ecu: Vec<&str> = opts
+            .schedule
+            .events
+            .iter()
+            .filter(|e| e.kind.in_ecu_stream())
+            .map(|e| e.kind.name())
+            .collect();
+        assert_eq!(ecu, ["ecucut", "ecucrc", "ecucounter"]);
+        let last = opts.schedule.events.last().unwrap();
+        assert!(last.windows(&opts.timing).check_end <= opts.duration);
+        assert_eq!(opts.ecu.map(|p| p.name), Some("toyota_tss2"));
+        assert_eq!(opts.amplitude_nm, DEFAULT_AMPLITUDE_WITH_PROFILE_NM);
+        assert_eq!(opts.lane_keep_nm, 1.0);
+        // Without a profile the defaults are unchanged.
+        let plain = options(&PlantConfig::embedded_default(), &args).unwrap();
+        assert_eq!(
+            (plain.duration, plain.amplitude_nm, plain.ecu),
+            (DEFAULT_DURATION, DEFAULT_AMPLITUDE_NM, None)
+        );
     }
 
     #[test]

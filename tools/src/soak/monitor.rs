@@ -3,8 +3,11 @@
 //! simulator's end of the link). It decodes and checks each output frame (CRC, DLC, range,
 //! alive counter), accounts for what was injected on the wire, and keeps the recent SWA,
 //! PLANT_STATUS and PLANT_DIAG history in preallocated rings (so a long soak's memory stays
-//! flat) for the per-fault detection and recovery checks.
+//! flat) for the per-fault detection and recovery checks. With a car profile it also reads
+//! the EPS's frames as the car's code does (checksums, counters, the EPS state) and counts
+//! the ECU's torque requests.
 
+use io_can::profile::{CarProfile, EpsReader, EpsState};
 use io_can::{Database, Frame, Layout, RxFrame, Transport, TransportError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -65,6 +68,15 @@ pub struct DiagSample {
     pub counters: [u8; 7],
 }
 
+/// The EPS state as the car's code read it from an EPS frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EpsSample {
+    /// Receive time, monotonic ns.
+    pub t_ns: u64,
+    /// The newest state the EPS's frames reported.
+    pub state: EpsState,
+}
+
 /// Field sizes of the PLANT_DIAG counters (default DBC).
 pub const DIAG_BITS: [u32; 7] = [4, 8, 8, 8, 8, 8, 8];
 /// Names of the PLANT_DIAG counters.
@@ -105,6 +117,10 @@ pub struct OutputCheck {
     /// Smallest / largest rack force, N.
     pub force_min: f64,
     pub force_max: f64,
+    /// With a car profile: the EPS's frames, and of them those with a wrong length, a bad
+    /// checksum or a counter that did not advance by one.
+    pub car_frames: u64,
+    pub car_bad: u64,
 }
 
 impl OutputCheck {
@@ -114,7 +130,12 @@ impl OutputCheck {
     }
     /// Frames or values that break the "valid output" invariant.
     pub fn bad(&self) -> u64 {
-        self.unknown_ids + self.bad_crc + self.bad_dlc + self.out_of_range + self.non_finite
+        self.unknown_ids
+            + self.bad_crc
+            + self.bad_dlc
+            + self.out_of_range
+            + self.non_finite
+            + self.car_bad
     }
 }
 
@@ -153,6 +174,8 @@ pub struct WireCounts {
     pub near_gaps: u64,
     /// Other inbound frames (VEHICLE_SPEED, ADAS_REQUEST).
     pub other_inbound: u64,
+    /// With a car profile: the ECU's torque requests.
+    pub ecu_requests: u64,
 }
 
 /// Streaming monitor of both directions; see the module documentation.
@@ -179,6 +202,10 @@ pub struct Monitor {
     pub last_swa: f64,
     /// A description of the first bad output frame.
     pub first_bad: Option<String>,
+    /// With a car profile: the EPS's frames read as the car's code reads them.
+    pub car: Option<EpsReader>,
+    /// Recent EPS states (one per EPS frame).
+    pub eps: Ring<EpsSample>,
     last_out_counter: [Option<u8>; 4],
     last_steering_ns: Option<u64>,
     last_in_counter: Option<u8>,
@@ -207,11 +234,47 @@ impl Monitor {
             last_status: StatusSample::default(),
             last_swa: 0.0,
             first_bad: None,
+            car: None,
+            eps: Ring::new(1),
             last_out_counter: [None; 4],
             last_steering_ns: None,
             last_in_counter: None,
             last_valid_torque_ns: None,
         })
+    }
+
+    /// Reads `profile`'s EPS frames too, keeping `history` of their states.
+    pub fn with_car(
+        mut self,
+        profile: &'static CarProfile,
+        history: Duration,
+    ) -> Result<Self, String> {
+        let frames_per_s: f64 = profile.outputs.iter().map(|m| 1e3 / m.period_ms).sum();
+        let s = history.as_secs_f64().max(1.0);
+        self.eps = Ring::new((s * frames_per_s * 1.2) as usize);
+        self.car = Some(EpsReader::new(profile)?);
+        Ok(self)
+    }
+
+    /// An EPS frame of the car profile (true), read and checked; false for any other frame.
+    fn on_car_output(&mut self, t_ns: u64, f: &Frame) -> bool {
+        let Some(reader) = self.car.as_mut() else {
+            return false;
+        };
+        if !reader.on_frame(f) {
+            return false;
+        }
+        let r = *reader.report();
+        let bad = r.dlc_errors + r.checksum_errors + r.counter_errors;
+        self.out.car_frames = r.frames;
+        if bad > self.out.car_bad {
+            self.out.car_bad = bad;
+            self.bad(t_ns, f, "car EPS frame: wrong length, checksum or counter");
+        }
+        if let Some(state) = r.state {
+            self.eps.push(EpsSample { t_ns, state });
+        }
+        true
     }
 
     fn bad(&mut self, t_ns: u64, f: &Frame, why: &str) {
@@ -237,6 +300,9 @@ impl Monitor {
 
     /// A frame the plant sent, received at `t_ns`.
     pub fn on_output(&mut self, t_ns: u64, f: &Frame) {
+        if self.on_car_output(t_ns, f) {
+            return;
+        }
         let l = self.layout;
         let which = [
             l.steering.map(|m| m.msg),
@@ -344,6 +410,11 @@ impl Monitor {
 
     /// A frame the simulator sent at `t_ns`.
     pub fn on_input(&mut self, t_ns: u64, f: &Frame) {
+        let request_id = self.car.as_ref().map(|r| r.profile().request.id);
+        if !f.extended && request_id == Some(f.id) {
+            self.wire.ecu_requests += 1;
+            return;
+        }
         let l = self.layout;
         if l.driver.msg.matches(f) {
             self.wire.torque_frames += 1;
@@ -416,6 +487,14 @@ impl Monitor {
     /// Status samples with `from <= t <= to`.
     pub fn status_between(&self, from: u64, to: u64) -> Vec<StatusSample> {
         self.status
+            .iter()
+            .filter(|s| s.t_ns >= from && s.t_ns <= to)
+            .copied()
+            .collect()
+    }
+    /// EPS states with `from <= t <= to`.
+    pub fn eps_between(&self, from: u64, to: u64) -> Vec<EpsSample> {
+        self.eps
             .iter()
             .filter(|s| s.t_ns >= from && s.t_ns <= to)
             .copied()
@@ -648,5 +727,50 @@ mod tests {
         assert_eq!(w.counter_skipped, 5 + 3 + 3);
         assert_eq!(s.link_lost_events, w.gaps_over_timeout);
         assert_eq!(w.gaps_over_timeout, 1);
+    }
+
+    /// With a car profile the EPS's frames are read as the car's code reads them (not as
+    /// unknown outputs), a broken one is caught, the states are kept, and the ECU's requests
+    /// are counted apart from the plant's own inputs.
+    #[test]
+    fn soak_monitor_reads_the_car_eps_frames_and_counts_the_ecu_requests() {
+        use io_can::profile::{toyota, CarEps, EpsInputs, RequestEncoder};
+        let p = &toyota::TSS2;
+        let mut m = mon().with_car(p, Duration::from_secs(5)).unwrap();
+        let mut eps = CarEps::new(p).unwrap();
+        let mut ecu = RequestEncoder::new(p).unwrap();
+        let mut out = [Frame::default(); 8];
+        let mut frames = Vec::new();
+        for ms in 0..1000u64 {
+            let t = ms * 1_000_000;
+            if ms % 10 == 0 {
+                let f = ecu.encode(200.0, true);
+                m.on_input(t, &f);
+                eps.on_frame(&f, t).unwrap();
+            }
+            eps.torque_request(t);
+            let n = eps.encode_outputs(&EpsInputs::default(), t, &mut out);
+            frames.extend(out[..n].iter().map(|f| (t, *f)));
+        }
+        for (t, f) in &frames {
+            m.on_output(*t, f);
+        }
+        assert_eq!(m.wire.ecu_requests, 100);
+        assert_eq!(m.wire.unknown_ids, 0);
+        assert_eq!(m.out.unknown_ids, 0);
+        assert_eq!(m.out.car_frames, frames.len() as u64);
+        assert_eq!((m.out.car_bad, m.out.bad()), (0, 0), "{:?}", m.first_bad);
+        let states = m.eps_between(0, u64::MAX);
+        assert!(!states.is_empty());
+        assert_eq!(
+            states.last().unwrap().state,
+            io_can::profile::EpsState::Active
+        );
+        // A corrupted EPS_STATUS is a bad output.
+        let (t, mut f) = *frames.iter().rev().find(|(_, f)| f.id == 0x262).unwrap();
+        f.data[7] ^= 1;
+        m.on_output(t + 1, &f);
+        assert_eq!((m.out.car_bad, m.out.bad()), (1, 1));
+        assert!(m.first_bad.as_deref().unwrap().contains("car EPS frame"));
     }
 }

@@ -15,9 +15,13 @@
 //! | `chassis[<D>]` | down time (default 500ms) | the chassis loop stopped, restarted after D |
 //! | `load[<D>]` | duration (default 2s) | a busy thread pinned to the EPAS core for D |
 //! | `rackload[<D>]` | pause (default 500ms) | `runtime.chassis = "can"`: the simulator's RACK_LOAD stream stopped for D (stale after `can.rack_load_timeout_ms`) |
+//! | `ecucut[<D>]` | duration (default 200ms, at least 100ms) | `can.profile`: the car ECU's torque requests stopped for D (the EPS's dropout fault) |
+//! | `ecucrc[xN]` | frames (default 3) | `can.profile`: N torque requests with a broken checksum (the EPS's checksum fault) |
+//! | `ecucounter[xK]` | values skipped (default 3, 1..=13) | `can.profile`: one jump of the torque request's counter (the EPS's counter fault) |
 //!
 //! With `runtime.chassis = "can"` there is no chassis loop to stop: the default schedule has
-//! `rackload` in place of `chassis` ([`FaultKind::defaults_over_can`]).
+//! `rackload` in place of `chassis`. With `can.profile` the default round also has the three
+//! faults of the car ECU's stream ([`FaultKind::default_round`]).
 //!
 //! Durations: a number with `ms`, `s`, `m` or `h` (`100ms`, `1.5s`, `1m30s`); a bare number is
 //! seconds. `none` is the empty schedule; `default` the default one. Example:
@@ -36,6 +40,20 @@ pub const DEFAULT_RANGE: u32 = 3;
 pub const RANGE_RAW: i64 = 30_000;
 /// Identifier of the unknown-id burst (not in the default DBC).
 pub const UNKNOWN_ID: u32 = 0x7A0;
+/// Default frames / values / length of the car ECU's stream faults.
+pub const DEFAULT_ECU_CRC: u32 = 3;
+pub const DEFAULT_ECU_COUNTER_SKIP: u8 = 3;
+pub const DEFAULT_ECU_CUT: Duration = Duration::from_millis(200);
+/// The shortest ECU cut: twice the EPS's dropout time (5 request periods of 10 ms in both
+/// profiles), so the EPS faults whatever the phase of the cut.
+pub const MIN_ECU_CUT: Duration = Duration::from_millis(100);
+/// The car ECU's request period (both profiles send their request at 100 Hz).
+pub const ECU_PERIOD: Duration = Duration::from_millis(10);
+/// Time after an ECU-stream fault until the lane-keeping torque is back: the EPS's temporary
+/// fault holds 1 s (both profiles), the ECU asks again at the EPS's next "ready" frame
+/// (EPS_STATUS every 40 ms, MDPS12 every 10 ms) and the EPS ramps the request in (1 Nm at
+/// 3.6 / 3.9 Nm/s: 0.28 s).
+pub const ECU_RECOVERY: Duration = Duration::from_millis(1500);
 /// Extra time a chassis restart takes beyond its down time (stop at a period boundary, join
 /// the running grid 100 ms ahead).
 pub const CHASSIS_RESTART_SLACK: Duration = Duration::from_millis(250);
@@ -64,6 +82,12 @@ pub enum FaultKind {
     Load(Duration),
     /// RACK_LOAD stream paused for the duration (`runtime.chassis = "can"`).
     RackLoad(Duration),
+    /// The car ECU's torque requests stopped for the duration (`can.profile`).
+    EcuCut(Duration),
+    /// Car ECU torque requests with a broken checksum.
+    EcuChecksum(u32),
+    /// One jump of the car ECU's request counter, skipping this many values.
+    EcuCounter(u8),
 }
 
 fn fmt_duration(d: Duration) -> String {
@@ -89,6 +113,9 @@ impl fmt::Display for FaultKind {
             FaultKind::Chassis(d) => write!(f, "chassis{}", fmt_duration(*d)),
             FaultKind::Load(d) => write!(f, "load{}", fmt_duration(*d)),
             FaultKind::RackLoad(d) => write!(f, "rackload{}", fmt_duration(*d)),
+            FaultKind::EcuCut(d) => write!(f, "ecucut{}", fmt_duration(*d)),
+            FaultKind::EcuChecksum(n) => write!(f, "ecucrcx{n}"),
+            FaultKind::EcuCounter(k) => write!(f, "ecucounterx{k}"),
         }
     }
 }
@@ -106,7 +133,18 @@ impl FaultKind {
             FaultKind::Chassis(_) => "chassis",
             FaultKind::Load(_) => "load",
             FaultKind::RackLoad(_) => "rackload",
+            FaultKind::EcuCut(_) => "ecucut",
+            FaultKind::EcuChecksum(_) => "ecucrc",
+            FaultKind::EcuCounter(_) => "ecucounter",
         }
+    }
+
+    /// A fault in the car ECU's stream (needs `can.profile`).
+    pub fn in_ecu_stream(&self) -> bool {
+        matches!(
+            self,
+            FaultKind::EcuCut(_) | FaultKind::EcuChecksum(_) | FaultKind::EcuCounter(_)
+        )
     }
 
     /// How long the fault is active (frame faults: one frame per 1 ms torque period).
@@ -120,11 +158,15 @@ impl FaultKind {
                 Duration::from_millis(u64::from(n))
             }
             FaultKind::Counter(_) | FaultKind::Unknown(_) => Duration::from_millis(1),
+            // The EPS faults, holds its fault, and the ECU's torque comes back.
+            FaultKind::EcuCut(d) => d + ECU_RECOVERY,
+            FaultKind::EcuChecksum(n) => ECU_PERIOD * n + ECU_RECOVERY,
+            FaultKind::EcuCounter(_) => ECU_PERIOD + ECU_RECOVERY,
         }
     }
 
     /// True when the fault is expected to move the outputs (torque lost, a torque kick, the
-    /// chassis force held). The others (dropped single frames, unknown ids, CPU load) must not:
+    /// chassis force held, the lane-keeping torque withdrawn). The others (dropped single frames, unknown ids, CPU load) must not:
     /// the outputs are checked against the reference during the fault too.
     pub fn disturbs_outputs(&self) -> bool {
         matches!(
@@ -133,19 +175,29 @@ impl FaultKind {
                 | FaultKind::Range(_)
                 | FaultKind::Chassis(_)
                 | FaultKind::RackLoad(_)
-        )
+        ) || self.in_ecu_stream()
     }
 
-    /// [`FaultKind::defaults`] for a plant whose chassis is the simulator's
-    /// (`runtime.chassis = "can"`): the RACK_LOAD pause in place of the chassis restart.
-    pub fn defaults_over_can() -> Vec<FaultKind> {
-        Self::defaults()
+    /// The default round: [`FaultKind::defaults`]; for a plant whose chassis is the
+    /// simulator's (`over_can`, `runtime.chassis = "can"`) the RACK_LOAD pause in place of
+    /// the chassis restart; with a car profile (`ecu`) the three faults of the ECU's stream
+    /// after them.
+    pub fn default_round(over_can: bool, ecu: bool) -> Vec<FaultKind> {
+        let mut kinds: Vec<FaultKind> = Self::defaults()
             .into_iter()
             .map(|k| match k {
-                FaultKind::Chassis(d) => FaultKind::RackLoad(d),
+                FaultKind::Chassis(d) if over_can => FaultKind::RackLoad(d),
                 k => k,
             })
-            .collect()
+            .collect();
+        if ecu {
+            kinds.extend([
+                FaultKind::EcuCut(DEFAULT_ECU_CUT),
+                FaultKind::EcuChecksum(DEFAULT_ECU_CRC),
+                FaultKind::EcuCounter(DEFAULT_ECU_COUNTER_SKIP),
+            ]);
+        }
+        kinds
     }
 
     /// Every kind once with its default parameter (both cut lengths), in the default order.
@@ -317,10 +369,20 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
         "chassis" => FaultKind::Chassis(dur(500)?),
         "load" => FaultKind::Load(dur(2000)?),
         "rackload" => FaultKind::RackLoad(dur(500)?),
+        "ecucut" => FaultKind::EcuCut(dur(DEFAULT_ECU_CUT.as_millis() as u64)?),
+        "ecucrc" => FaultKind::EcuChecksum(parse_count(name, arg, DEFAULT_ECU_CRC)?),
+        "ecucounter" => {
+            let k = parse_count(name, arg, u32::from(DEFAULT_ECU_COUNTER_SKIP))?;
+            if !(1..=13).contains(&k) {
+                return Err(format!("`{s}`: counter skip must be 1..=13"));
+            }
+            FaultKind::EcuCounter(k as u8)
+        }
         _ => {
             return Err(format!(
                 "unknown fault `{s}` (cut<D>, crc[xN], counter[xK], dlc[xN], unknown[xN], \
-                 range[xN], chassis[<D>], load[<D>], rackload[<D>])"
+                 range[xN], chassis[<D>], load[<D>], rackload[<D>], ecucut[<D>], ecucrc[xN], \
+                 ecucounter[xK])"
             ))
         }
     };
@@ -332,6 +394,13 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
         }
         FaultKind::Crc(n) | FaultKind::Dlc(n) if n >= 40 => Err(format!(
             "`{s}`: at most 39 frames (40 ms without a valid frame would be a cut)"
+        )),
+        FaultKind::EcuCut(d) if d < MIN_ECU_CUT => Err(format!(
+            "`{s}`: at least {} ms (twice the EPS's 50 ms dropout time, so that it faults)",
+            MIN_ECU_CUT.as_millis()
+        )),
+        FaultKind::EcuChecksum(n) if n >= 5 => Err(format!(
+            "`{s}`: at most 4 frames (5 request periods without a valid frame would be a cut)"
         )),
         _ => Ok(k),
     }
@@ -379,22 +448,16 @@ impl FaultSchedule {
         Ok(Self { events })
     }
 
-    /// Every kind ([`FaultKind::defaults`]), spread over `duration` after the warm-up, as many
-    /// whole rounds as fit (a 90 s soak: one round; 30 minutes: 23 rounds, 207 faults), each
-    /// fault with the time [`need`] says it takes. Too short a `duration` for one round is an
-    /// error that says how long is needed.
-    pub fn default_for(duration: Duration, t: &Timing) -> Result<Self, String> {
-        Self::rounds_of(FaultKind::defaults(), duration, t)
+    /// The time one round of `one_round` takes after the warm-up.
+    pub fn round_length(one_round: &[FaultKind], t: &Timing) -> Duration {
+        one_round.iter().map(|k| need(k, t)).sum()
     }
 
-    /// [`FaultSchedule::default_for`] with `runtime.chassis = "can"`
-    /// ([`FaultKind::defaults_over_can`]).
-    pub fn default_over_can_for(duration: Duration, t: &Timing) -> Result<Self, String> {
-        Self::rounds_of(FaultKind::defaults_over_can(), duration, t)
-    }
-
-    /// As many whole rounds of `one_round` as fit in `duration`, spread.
-    fn rounds_of(
+    /// As many whole rounds of `one_round` (e.g. [`FaultKind::default_round`]) as fit in
+    /// `duration` after the warm-up (a 90 s soak: one round of the 9 default kinds; 30
+    /// minutes: 23 rounds, 207 faults), each fault with the time [`need`] says it takes,
+    /// spread. Too short a `duration` for one round is an error that says how long is needed.
+    pub fn rounds_of(
         one_round: Vec<FaultKind>,
         duration: Duration,
         t: &Timing,
@@ -414,7 +477,7 @@ impl FaultSchedule {
         Self::spread(kinds, duration, t)
     }
 
-    /// `kinds` in order, spread over `duration` as [`FaultSchedule::default_for`] does.
+    /// `kinds` in order, spread over `duration` as [`FaultSchedule::rounds_of`] does.
     pub fn spread(kinds: Vec<FaultKind>, duration: Duration, t: &Timing) -> Result<Self, String> {
         let needed: Duration = kinds.iter().map(|k| need(k, t)).sum();
         let total = t.warmup + needed;
@@ -554,7 +617,8 @@ mod tests {
         assert!(FaultSchedule::parse("rackload0s@10s").is_err());
         let t = Timing::default();
         let d = Duration::from_secs(90);
-        let over_can = FaultSchedule::default_over_can_for(d, &t).unwrap();
+        let over_can =
+            FaultSchedule::rounds_of(FaultKind::default_round(true, false), d, &t).unwrap();
         over_can.check(d, &t).unwrap();
         let kinds: Vec<&str> = over_can.events.iter().map(|e| e.kind.name()).collect();
         assert!(
@@ -562,6 +626,52 @@ mod tests {
             "{kinds:?}"
         );
         assert_eq!(over_can.events.len(), 9);
+    }
+
+    #[test]
+    fn soak_schedule_ecu_stream_faults_parse_and_fill_a_longer_default_round() {
+        let s = FaultSchedule::parse(
+            "ecucut@10s,ecucut1s@20s,ecucrc@30s,ecucrcx2@40s,ecucounterx5@50s",
+        )
+        .unwrap();
+        let kinds: Vec<FaultKind> = s.events.iter().map(|e| e.kind).collect();
+        assert_eq!(
+            kinds,
+            vec![
+                FaultKind::EcuCut(ms(200)),
+                FaultKind::EcuCut(ms(1000)),
+                FaultKind::EcuChecksum(DEFAULT_ECU_CRC),
+                FaultKind::EcuChecksum(2),
+                FaultKind::EcuCounter(5),
+            ]
+        );
+        assert_eq!(FaultSchedule::parse(&s.to_string()).unwrap(), s);
+        assert!(kinds
+            .iter()
+            .all(|k| k.in_ecu_stream() && k.disturbs_outputs()));
+        assert_eq!(kinds[0].active(), ms(1700));
+        assert_eq!(kinds[3].active(), ms(1520));
+        for bad in [
+            "ecucut50ms@10s",
+            "ecucrcx5@10s",
+            "ecucounterx14@10s",
+            "ecucrc3@10s",
+        ] {
+            assert!(FaultSchedule::parse(bad).is_err(), "{bad} should not parse");
+        }
+        let e = FaultSchedule::parse("ecucut99ms@10s").unwrap_err();
+        assert!(e.contains("at least 100 ms"), "{e}");
+        // With a car profile the default round has them after the others; 90 s holds none.
+        let t = Timing::default();
+        let round = FaultKind::default_round(false, true);
+        assert_eq!(round.len(), 12);
+        assert_eq!(round.iter().filter(|k| k.in_ecu_stream()).count(), 3);
+        let length = FaultSchedule::round_length(&round, &t);
+        assert!(FaultSchedule::rounds_of(round.clone(), Duration::from_secs(90), &t).is_err());
+        let d = t.warmup + length + Duration::from_secs(1);
+        let s = FaultSchedule::rounds_of(round, d, &t).unwrap();
+        s.check(d, &t).unwrap();
+        assert_eq!(s.events.len(), 12);
     }
 
     #[test]
@@ -585,7 +695,7 @@ mod tests {
     fn soak_schedule_default_fits_90s_and_passes_check() {
         let t = Timing::default();
         let d = Duration::from_secs(90);
-        let s = FaultSchedule::default_for(d, &t).unwrap();
+        let s = FaultSchedule::rounds_of(FaultKind::defaults(), d, &t).unwrap();
         assert_eq!(s.events.len(), 9);
         let names: std::collections::BTreeSet<&str> =
             s.events.iter().map(|e| e.kind.name()).collect();
@@ -596,10 +706,12 @@ mod tests {
         let last = s.events.last().unwrap().windows(&t);
         assert!(last.check_end <= d && last.check_end > d - Duration::from_secs(3));
         // Too short a soak for the default schedule is an error that says why.
-        let e = FaultSchedule::default_for(Duration::from_secs(60), &t).unwrap_err();
+        let e = FaultSchedule::rounds_of(FaultKind::defaults(), Duration::from_secs(60), &t)
+            .unwrap_err();
         assert!(e.contains("needs"), "{e}");
         // A long soak repeats the round as often as it fits, over the whole run.
-        let long = FaultSchedule::default_for(Duration::from_secs(1800), &t).unwrap();
+        let long =
+            FaultSchedule::rounds_of(FaultKind::defaults(), Duration::from_secs(1800), &t).unwrap();
         long.check(Duration::from_secs(1800), &t).unwrap();
         assert_eq!(long.events.len() % 9, 0);
         assert!(long.events.len() >= 9 * 15, "{} faults", long.events.len());

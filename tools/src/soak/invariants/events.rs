@@ -1,11 +1,14 @@
-//! Per-fault judgement ([`judge_event`]): detection in PLANT_STATUS, the faults cleared, SWA
-//! back within tolerance of the same phase of a reference period, PLANT_DIAG counting exactly;
-//! and the simulator's stream gaps that make a fault's recovery unjudgeable.
+//! Per-fault judgement ([`judge_event`]): detection in PLANT_STATUS (a fault in the car ECU's
+//! stream: in the car EPS's own frames), the faults cleared (with a car profile: the EPS
+//! engaged again), SWA back within tolerance of the same phase of a reference period,
+//! PLANT_DIAG and the EPS's faults counting exactly; and the simulator's stream gaps that make
+//! a fault's recovery unjudgeable.
 
-use super::expected::{detection_bits, diag_delta, expected_delta, LinkEnv};
+use super::expected::{car_delta, detection_bits, diag_delta, expected_delta, LinkEnv};
 use super::PLANT_TIMING_BITS;
-use crate::soak::monitor::{DiagSample, StatusSample, NEAR_TIMEOUT_NS};
+use crate::soak::monitor::{DiagSample, EpsSample, StatusSample, NEAR_TIMEOUT_NS};
 use crate::soak::schedule::{FaultEvent, FaultKind, Timing, Windows};
+use io_can::profile::EpsState;
 use serde::Serialize;
 use std::time::Duration;
 
@@ -132,6 +135,8 @@ pub struct EventResult {
     pub cleared: bool,
     /// PLANT_STATUS frames in the cleared window.
     pub status_samples: usize,
+    /// With a car profile: the EPS engaged (Active) in every EPS frame of the cleared window.
+    pub eps_engaged: Option<bool>,
     /// OR of PS_CanFaults / PS_PlantFaults and the PS_Mode values seen in the cleared window.
     pub residual_can_faults: u16,
     pub residual_plant_faults: u16,
@@ -148,6 +153,10 @@ pub struct EventResult {
     pub recovered: bool,
     /// RMS of the first (unslid) check window, deg.
     pub first_window_rms_deg: f64,
+    /// SWA against the reference while the fault was active (its start to its end): how far
+    /// the fault moved the outputs, RMS and largest difference, deg.
+    pub during_rms_deg: f64,
+    pub during_max_deg: f64,
     /// How much later than planned the first passing window started, s (0: recovered in
     /// the planned window).
     pub recovery_delay_s: Option<f64>,
@@ -157,6 +166,11 @@ pub struct EventResult {
     pub counts_ok: Option<bool>,
     pub diag_delta: [u64; 7],
     pub diag_expected: [u64; 7],
+    /// With a car profile: the EPS's steering faults (transitions into a fault state, read
+    /// from its frames) from the fault's start to the end of the window shown, and how many
+    /// the fault must cause.
+    pub eps_faults: Option<u64>,
+    pub eps_faults_expected: u64,
     /// The platform stalled inside the event's span (its reference period to the end of its
     /// check): what happened. Its recovery and counts are reported, not judged.
     pub disturbed_by: Option<String>,
@@ -252,6 +266,27 @@ pub struct EventData<'a> {
     /// The check window may slide until its end reaches this (from the soak's start); `None`:
     /// no sliding.
     pub slide_to: Option<Duration>,
+    /// With a car profile: the EPS states read from its frames over the reference and check
+    /// windows, sorted.
+    pub eps: Option<&'a [EpsSample]>,
+}
+
+fn faulted(s: EpsState) -> bool {
+    matches!(s, EpsState::TemporaryFault | EpsState::PermanentFault)
+}
+
+/// Transitions into a fault state with their time in `[from, to]` (the sample before `from`
+/// gives the state it starts in).
+fn eps_fault_rises(eps: &[EpsSample], from: u64, to: u64) -> u64 {
+    let mut n = 0;
+    let mut prev = None;
+    for s in eps.iter().filter(|s| s.t_ns <= to) {
+        if s.t_ns >= from && faulted(s.state) && !prev.is_some_and(faulted) {
+            n += 1;
+        }
+        prev = Some(s.state);
+    }
+    n
 }
 
 #[derive(Debug, Clone)]
@@ -262,6 +297,7 @@ struct Window {
     residual_can: u16,
     residual_plant: u16,
     modes: Vec<u8>,
+    eps_engaged: Option<bool>,
     c: Comparison,
     tol_rad: f64,
     within: bool,
@@ -286,7 +322,16 @@ fn judge_window(
     let mut modes: Vec<u8> = clear.iter().map(|s| s.mode).collect();
     modes.sort_unstable();
     modes.dedup();
+    // With a car profile the EPS must be engaged again: the ECU's lane-keeping torque back.
+    let eps_engaged = d.eps.map(|eps| {
+        let mut window = eps
+            .iter()
+            .filter(|s| s.t_ns >= clear_from && s.t_ns <= abs(ce))
+            .peekable();
+        window.peek().is_some() && window.all(|s| s.state == EpsState::Active)
+    });
     let cleared = !clear.is_empty()
+        && eps_engaged != Some(false)
         && clear.iter().all(|s| {
             s.can_faults == 0 && s.plant_faults & !PLANT_TIMING_BITS == 0 && s.mode == run_mode
         });
@@ -305,6 +350,7 @@ fn judge_window(
         residual_can: clear.iter().fold(0, |a, s| a | s.can_faults),
         residual_plant: clear.iter().fold(0, |a, s| a | s.plant_faults),
         modes,
+        eps_engaged,
         c,
         tol_rad,
         within: c.samples as f64 >= want && c.rms <= tol_rad,
@@ -322,13 +368,23 @@ pub fn judge_event(
 ) -> EventResult {
     let w = d.event.windows(t);
     let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
+    let in_window = |t: u64| t >= abs(w.start) && t <= abs(w.detect_end);
     let (detected, detect_ms) = match detection_bits(&d.event.kind, env) {
+        None if d.event.kind.in_ecu_stream() => {
+            let hit = d
+                .eps
+                .unwrap_or_default()
+                .iter()
+                .find(|s| in_window(s.t_ns) && faulted(s.state));
+            (
+                Some(hit.is_some()),
+                hit.map(|s| (s.t_ns.saturating_sub(abs(w.start))) as f64 / 1e6),
+            )
+        }
         None => (None, None),
         Some((cb, pb)) => {
             let hit = d.status.iter().find(|s| {
-                s.t_ns >= abs(w.start)
-                    && s.t_ns <= abs(w.detect_end)
-                    && (s.can_faults & cb != 0 || s.plant_faults & pb != 0)
+                in_window(s.t_ns) && (s.can_faults & cb != 0 || s.plant_faults & pb != 0)
             });
             (
                 Some(hit.is_some()),
@@ -359,10 +415,22 @@ pub fn judge_event(
     let shown = pass.clone().unwrap_or_else(|| first.clone());
     let c = shown.c;
     let expected = expected_delta(&d.event.kind, env);
+    let during = compare_periodic(
+        d.swa,
+        (abs(w.start), abs(w.end)),
+        (abs(w.ref_start), abs(w.ref_end)),
+        t.period.as_nanos() as u64,
+    );
+    let eps_expected = car_delta(&d.event.kind).temporary_faults;
+    let shown_end = abs(w.check_start + shown.shift + len);
+    let eps_faults = d
+        .eps
+        .map(|eps| eps_fault_rises(eps, abs(w.start), shown_end));
+    let eps_ok = eps_faults.is_none_or(|n| n == eps_expected);
     let (counts_ok, delta) = match (d.diag_before, d.diag_after) {
         (Some(b), Some(a)) => {
             let delta = diag_delta(&b.counters, &a.counters);
-            (Some(delta == expected), delta)
+            (Some(delta == expected && eps_ok), delta)
         }
         _ => (None, [0; 7]),
     };
@@ -377,6 +445,7 @@ pub fn judge_event(
         residual_can_faults: shown.residual_can,
         residual_plant_faults: shown.residual_plant,
         residual_modes: shown.modes.clone(),
+        eps_engaged: shown.eps_engaged,
         rms_deg: c.rms.to_degrees(),
         max_deg: c.max.to_degrees(),
         tol_deg: shown.tol_rad.to_degrees(),
@@ -385,6 +454,8 @@ pub fn judge_event(
         within_tolerance: shown.within,
         recovered: pass.is_some(),
         first_window_rms_deg: first.c.rms.to_degrees(),
+        during_rms_deg: during.rms.to_degrees(),
+        during_max_deg: during.max.to_degrees(),
         recovery_delay_s: pass.map(|p| p.shift.as_secs_f64()),
         window_s: (
             (w.check_start + shown.shift).as_secs_f64(),
@@ -393,6 +464,8 @@ pub fn judge_event(
         counts_ok,
         diag_delta: delta,
         diag_expected: expected,
+        eps_faults,
+        eps_faults_expected: eps_expected,
         disturbed_by: None,
     }
 }

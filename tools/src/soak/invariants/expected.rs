@@ -1,6 +1,6 @@
 //! What a fault schedule must make the link count and the plant show: the PLANT_DIAG deltas,
-//! the frames seen lost and the PLANT_STATUS bits of each fault kind, and their sums. A new
-//! fault kind adds its line here.
+//! the frames seen lost and the PLANT_STATUS bits of each fault kind, the car EPS's counters
+//! and faults for the ECU stream's kinds, and their sums. A new fault kind adds its line here.
 
 use super::PLANT_CHASSIS_STALE;
 use crate::soak::monitor::{DiagSample, DIAG_BITS};
@@ -29,6 +29,10 @@ pub struct InjectedCounts {
     pub unknown: u64,
     pub range: u64,
     pub cuts: u64,
+    /// The car ECU's torque requests: broken checksums, counter jumps, stream cuts.
+    pub ecu_crc: u64,
+    pub ecu_counter_jumps: u64,
+    pub ecu_cuts: u64,
 }
 
 impl std::fmt::Display for InjectedCounts {
@@ -38,8 +42,25 @@ impl std::fmt::Display for InjectedCounts {
             "{} bad-CRC frames, {} counter jumps, {} short frames, {} unknown ids, {} out-of-range \
              torques, {} stream cuts",
             self.crc, self.counter_jumps, self.dlc, self.unknown, self.range, self.cuts
-        )
+        )?;
+        if self.ecu_crc + self.ecu_counter_jumps + self.ecu_cuts > 0 {
+            write!(
+                f,
+                "; ECU: {} bad-checksum requests, {} counter jumps, {} request cuts",
+                self.ecu_crc, self.ecu_counter_jumps, self.ecu_cuts
+            )?;
+        }
+        Ok(())
     }
+}
+
+/// What the car EPS must count over a schedule (its request-stream errors and faults).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct CarExpected {
+    pub checksum_errors: u64,
+    pub counter_errors: u64,
+    pub dropouts: u64,
+    pub temporary_faults: u64,
 }
 
 /// What a schedule must make the bridge count.
@@ -51,6 +72,8 @@ pub struct Expected {
     pub diag: [u64; 7],
     /// Frames the bridge must see lost through counter jumps.
     pub lost_frames: u64,
+    /// The car EPS's counters (zero without ECU-stream faults).
+    pub car: CarExpected,
 }
 
 /// What the link does with the faults.
@@ -84,6 +107,34 @@ pub fn expected_delta(kind: &FaultKind, env: &LinkEnv) -> [u64; 7] {
         FaultKind::Range(n) => [0, 0, 0, 0, 0, n.into(), 0],
         // Every RACK_LOAD of a pause is missing, none is bad: no counter.
         FaultKind::Chassis(_) | FaultKind::Load(_) | FaultKind::RackLoad(_) => [0; 7],
+        // Not the plant's own dialect: the car EPS counts them ([`car_delta`]).
+        FaultKind::EcuCut(_) | FaultKind::EcuChecksum(_) | FaultKind::EcuCounter(_) => [0; 7],
+    }
+}
+
+/// What one fault must make the car EPS count: each ECU-stream fault one temporary steering
+/// fault; a checksum burst also one counter error (the dropped frames consumed counter
+/// values), a cut none (the ECU was silent, its counter did not advance).
+pub fn car_delta(kind: &FaultKind) -> CarExpected {
+    let fault = CarExpected {
+        temporary_faults: 1,
+        ..CarExpected::default()
+    };
+    match *kind {
+        FaultKind::EcuCut(_) => CarExpected {
+            dropouts: 1,
+            ..fault
+        },
+        FaultKind::EcuChecksum(n) => CarExpected {
+            checksum_errors: n.into(),
+            counter_errors: 1,
+            ..fault
+        },
+        FaultKind::EcuCounter(_) => CarExpected {
+            counter_errors: 1,
+            ..fault
+        },
+        _ => CarExpected::default(),
     }
 }
 
@@ -105,6 +156,11 @@ pub fn expected(s: &FaultSchedule, env: &LinkEnv) -> Expected {
             *a += b;
         }
         e.lost_frames += expected_lost(&ev.kind);
+        let c = car_delta(&ev.kind);
+        e.car.checksum_errors += c.checksum_errors;
+        e.car.counter_errors += c.counter_errors;
+        e.car.dropouts += c.dropouts;
+        e.car.temporary_faults += c.temporary_faults;
         let i = &mut e.injected;
         match ev.kind {
             FaultKind::Cut(_) => i.cuts += 1,
@@ -113,6 +169,9 @@ pub fn expected(s: &FaultSchedule, env: &LinkEnv) -> Expected {
             FaultKind::Dlc(n) => i.dlc += u64::from(n),
             FaultKind::Unknown(n) => i.unknown += u64::from(n),
             FaultKind::Range(n) => i.range += u64::from(n),
+            FaultKind::EcuCut(_) => i.ecu_cuts += 1,
+            FaultKind::EcuChecksum(n) => i.ecu_crc += u64::from(n),
+            FaultKind::EcuCounter(_) => i.ecu_counter_jumps += 1,
             FaultKind::Chassis(_) | FaultKind::Load(_) | FaultKind::RackLoad(_) => {}
         }
     }
@@ -130,7 +189,8 @@ pub fn diag_delta(before: &[u8; 7], after: &[u8; 7]) -> [u64; 7] {
 }
 
 /// The PLANT_STATUS bits (PS_CanFaults, PS_PlantFaults) a fault must raise; `None`: a stress
-/// the plant must ride through without a fault (CPU load).
+/// the plant must ride through without a fault (CPU load), or a fault in the ECU's stream
+/// (the car EPS reports it in its own frames: [`car_delta`]).
 pub fn detection_bits(kind: &FaultKind, env: &LinkEnv) -> Option<(u16, u16)> {
     match kind {
         FaultKind::Unknown(_) if env.unknown_filtered => None,
@@ -144,5 +204,6 @@ pub fn detection_bits(kind: &FaultKind, env: &LinkEnv) -> Option<(u16, u16)> {
         // The bridge's timeout and the EPAS's staleness fault, both.
         FaultKind::RackLoad(_) => Some((can_fault::RACK_LOAD_STALE, PLANT_CHASSIS_STALE)),
         FaultKind::Load(_) => None,
+        FaultKind::EcuCut(_) | FaultKind::EcuChecksum(_) | FaultKind::EcuCounter(_) => None,
     }
 }

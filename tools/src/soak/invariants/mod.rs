@@ -16,7 +16,7 @@ mod timing;
 mod wire;
 
 pub use events::{judge_event, reference_pairs, EventData, EventResult, StreamGaps, Tolerance};
-pub use expected::{bridge_since, expected, Expected, InjectedCounts, LinkEnv};
+pub use expected::{bridge_since, expected, CarExpected, Expected, InjectedCounts, LinkEnv};
 
 use super::monitor::{OutputCheck, WireCounts};
 use io_can::BridgeStats;
@@ -71,6 +71,24 @@ pub enum BaselineFacts {
     Missing(String),
 }
 
+/// With a car profile: what the car EPS counted (the CAN link's report) and what its ECU sent.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CarFacts {
+    pub profile: String,
+    /// Torque requests the ECU sent, as the wire showed them.
+    pub requests_on_wire: u64,
+    /// Torque requests the EPS received (bad ones included).
+    pub request_frames: u64,
+    pub checksum_errors: u64,
+    pub counter_errors: u64,
+    pub dlc_errors: u64,
+    pub dropouts: u64,
+    pub temporary_faults: u64,
+    pub permanent_faults: u64,
+    /// Requests the ECU sent inactive while the EPS reported a fault.
+    pub requests_withheld: u64,
+}
+
 /// Everything the whole-run invariants are judged on.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunFacts {
@@ -105,15 +123,21 @@ pub struct RunFacts {
     pub wakeup_factor: f64,
     /// Ticks per loop allowed past their period (`runtime.allowed_compute_overruns`).
     pub allowed_compute_overruns: u64,
+    /// With a car profile.
+    pub car: Option<CarFacts>,
 }
 
 /// The whole-run invariants that add up every injected fault: not judgeable when a fault was
 /// still in its window at an interrupt (part of it may have reached the wire).
-pub const FAULT_TOTAL_INVARIANTS: [&str; 3] = [
+pub const FAULT_TOTAL_INVARIANTS: [&str; 4] = [
     "faults injected as scheduled",
     "every injected fault counted exactly",
     "no frame lost that was not injected lost",
+    CAR_EPS_INVARIANT,
 ];
+
+/// Name of the car EPS's whole-run invariant.
+pub const CAR_EPS_INVARIANT: &str = "the car EPS faulted only at the ECU stream's faults";
 
 /// An interrupted soak judges what ran: the faults whose window completed (already the only
 /// ones in `invs`), the whole-run invariants over the time it ran. The fault totals are not
@@ -160,12 +184,15 @@ pub fn mark_interrupted(
 pub const ALL_JUDGED_INVARIANT: &str = "every scheduled fault injected and judged";
 const RSS_INVARIANT: &str = "resident memory does not grow after warm-up";
 
-/// The whole-run invariants.
+/// The whole-run invariants (the car EPS's with a car profile).
 pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
-    vec![
+    let mut invs = vec![
         wire::no_bad_output(f),
         wire::injected_as_scheduled(f, e),
         wire::counted_exactly(f, e),
+    ];
+    invs.extend(f.car.as_ref().map(|c| wire::car_eps_counted(f, c, &e.car)));
+    invs.extend([
         response::detected(f),
         response::recovered(f),
         wire::no_unexplained_loss(f, e),
@@ -174,7 +201,8 @@ pub fn evaluate(f: &RunFacts, e: &Expected) -> Vec<Invariant> {
         timing::compute_overruns(f),
         timing::compute_budget(f),
         timing::wakeup(f),
-    ]
+    ]);
+    invs
 }
 
 #[cfg(test)]

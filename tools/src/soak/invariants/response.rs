@@ -22,9 +22,14 @@ pub(super) fn detected(f: &RunFacts) -> Invariant {
         "every injected fault detected",
         missed.is_empty(),
         format!(
-            "{}/{} shown in PLANT_STATUS{}{}",
+            "{}/{} shown in PLANT_STATUS{}{}{}",
             det.len() - missed.len(),
             det.len(),
+            if f.car.is_some() {
+                " (the ECU stream's faults: as a steering fault in the car EPS's frames)"
+            } else {
+                ""
+            },
             worst
                 .map(|(m, s)| format!(", slowest {s} after {m:.1} ms"))
                 .unwrap_or_default(),
@@ -66,14 +71,19 @@ pub(super) fn recovered(f: &RunFacts) -> Invariant {
                 } else {
                     format!(
                         ": CAN fault bits {:#06x}, plant fault bits {:#06x} still set, modes seen \
-                         {}",
+                         {}{}",
                         r.residual_can_faults,
                         r.residual_plant_faults,
                         r.residual_modes
                             .iter()
                             .map(|m| m.to_string())
                             .collect::<Vec<_>>()
-                            .join(", ")
+                            .join(", "),
+                        if r.eps_engaged == Some(false) {
+                            ", the car EPS not engaged in every frame"
+                        } else {
+                            ""
+                        }
                     )
                 },
                 r.rms_deg,

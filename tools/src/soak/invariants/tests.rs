@@ -4,9 +4,10 @@
 use super::events::*;
 use super::expected::*;
 use super::*;
-use crate::soak::monitor::{DiagSample, OutputCheck, StatusSample, WireCounts};
+use crate::soak::monitor::{DiagSample, EpsSample, OutputCheck, StatusSample, WireCounts};
 use crate::soak::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
 use io_can::fault as can_fault;
+use io_can::profile::EpsState;
 use io_can::BridgeStats;
 use std::time::Duration;
 
@@ -97,6 +98,7 @@ fn judge(
             diag_before: diag(9 * 1000 * MS, before),
             diag_after: diag(15 * 1000 * MS, after),
             slide_to: None,
+            eps: None,
         },
         &Timing::default(),
         &Tolerance::default(),
@@ -209,6 +211,7 @@ fn soak_event_check_window_slides_up_to_its_limit() {
                 diag_before: diag(9 * 1000 * MS, [0; 7]),
                 diag_after: diag(15 * 1000 * MS, [1, 0, 0, 0, 0, 0, 0]),
                 slide_to: slide,
+                eps: None,
             },
             // The windows below are worked out for a 2.5 s settle.
             &Timing {
@@ -313,6 +316,7 @@ fn good_facts() -> (RunFacts, Expected) {
             residual_can_faults: 0,
             residual_plant_faults: 0,
             residual_modes: vec![1],
+            eps_engaged: None,
             rms_deg: 0.1,
             max_deg: 0.2,
             tol_deg: 1.0,
@@ -321,11 +325,15 @@ fn good_facts() -> (RunFacts, Expected) {
             within_tolerance: true,
             recovered: true,
             first_window_rms_deg: 0.1,
+            during_rms_deg: 0.0,
+            during_max_deg: 0.0,
             recovery_delay_s: Some(0.0),
             window_s: (14.0, 16.0),
             counts_ok: Some(true),
             diag_delta: [0, 5, 1, 0, 0, 0, 5],
             diag_expected: [0, 5, 1, 0, 0, 0, 5],
+            eps_faults: None,
+            eps_faults_expected: 0,
             disturbed_by: None,
         }],
         rss: vec![(1.0, 30_000), (6.0, 40_000), (10.0, 40_100), (19.0, 40_050)],
@@ -350,6 +358,7 @@ fn good_facts() -> (RunFacts, Expected) {
         },
         wakeup_factor: 1.2,
         allowed_compute_overruns: 0,
+        car: None,
     };
     (f, e)
 }
@@ -502,7 +511,8 @@ fn soak_invariants_each_can_fail() {
 
 #[test]
 fn soak_interrupted_judges_what_ran_not_the_totals_of_a_fault_in_flight() {
-    let (f, e) = good_facts();
+    // With a car profile: its EPS's invariant is one of the totals too.
+    let (f, e) = car_facts();
     let mut v = evaluate(&f, &e);
     // The totals' names are the ones evaluate() writes.
     for n in FAULT_TOTAL_INVARIANTS {
@@ -552,7 +562,8 @@ fn soak_interrupted_judges_what_ran_not_the_totals_of_a_fault_in_flight() {
 fn soak_messages_are_words_not_debug_output() {
     let (f, e) = good_facts();
     let v = evaluate(&f, &e);
-    for i in &v {
+    let (cf, ce) = car_facts();
+    for i in v.iter().chain(&evaluate(&cf, &ce)) {
         for raw in ["InjectedCounts", "{", "Some(", "[", "\\"] {
             assert!(
                 !i.figure.contains(raw),
@@ -574,4 +585,182 @@ fn soak_messages_are_words_not_debug_output() {
         "{}",
         injected.figure
     );
+}
+
+/// EPS states every 40 ms (EPS_STATUS) to `end_ms`, each from `f(t)`.
+fn eps_states(end_ms: u64, f: impl Fn(u64) -> EpsState) -> Vec<EpsSample> {
+    (0..end_ms / 40)
+        .map(|k| {
+            let t_ns = k * 40 * MS + 1_000_000;
+            EpsSample {
+                t_ns,
+                state: f(t_ns),
+            }
+        })
+        .collect()
+}
+
+fn judge_with_eps(ev: FaultEvent, s: &[(u64, f64)], eps: &[EpsSample]) -> EventResult {
+    let clean = status(20_000, |_| (0, 0));
+    judge_event(
+        &EventData {
+            event: ev,
+            t0_ns: 0,
+            swa: s,
+            status: &clean,
+            diag_before: diag(9 * 1000 * MS, [0; 7]),
+            diag_after: diag(15 * 1000 * MS, [0; 7]),
+            slide_to: None,
+            eps: Some(eps),
+        },
+        &Timing::default(),
+        &Tolerance::default(),
+        &LinkEnv::default(),
+        1,
+    )
+}
+
+/// An ECU-stream fault is detected as a steering fault in the EPS's frames, cleared only
+/// when the EPS is engaged again, and counted as exactly one EPS fault.
+#[test]
+fn soak_ecu_stream_fault_is_judged_on_the_car_eps_frames() {
+    let ev = FaultEvent {
+        at: Duration::from_secs(10),
+        kind: FaultKind::EcuCut(Duration::from_millis(200)),
+    };
+    let fault = 10_050 * MS..11_100 * MS;
+    // The lane-keeping torque withdrawn while the EPS is faulted: the SWA moves, then is back.
+    let s = swa(20_000, |t, v| if fault.contains(&t) { v - 0.05 } else { v });
+    let good = eps_states(20_000, |t| {
+        if fault.contains(&t) {
+            EpsState::TemporaryFault
+        } else {
+            EpsState::Active
+        }
+    });
+    let r = judge_with_eps(ev, &s, &good);
+    assert_eq!(r.detected, Some(true), "{r:?}");
+    assert!(r.detect_ms.unwrap() < 100.0, "{r:?}");
+    assert!(
+        r.cleared && r.recovered && r.eps_engaged == Some(true),
+        "{r:?}"
+    );
+    assert_eq!((r.eps_faults, r.eps_faults_expected), (Some(1), 1));
+    assert_eq!(r.counts_ok, Some(true));
+    assert!(
+        r.during_max_deg > 2.5,
+        "the SWA moved by {} deg",
+        r.during_max_deg
+    );
+
+    // The EPS never engages again: not cleared, not recovered.
+    let stuck = eps_states(20_000, |t| {
+        if t >= fault.start {
+            EpsState::TemporaryFault
+        } else {
+            EpsState::Active
+        }
+    });
+    let r = judge_with_eps(ev, &s, &stuck);
+    assert!(
+        r.detected == Some(true) && !r.cleared && !r.recovered,
+        "{r:?}"
+    );
+    assert_eq!(r.eps_engaged, Some(false));
+    // It never faulted: not detected, miscounted.
+    let never = eps_states(20_000, |_| EpsState::Active);
+    let r = judge_with_eps(ev, &s, &never);
+    assert_eq!(r.detected, Some(false));
+    assert_eq!((r.eps_faults, r.counts_ok), (Some(0), Some(false)));
+    // It faulted twice: miscounted.
+    let twice = eps_states(20_000, |t| {
+        if fault.contains(&t) || (12_000 * MS..12_100 * MS).contains(&t) {
+            EpsState::TemporaryFault
+        } else {
+            EpsState::Active
+        }
+    });
+    let r = judge_with_eps(ev, &s, &twice);
+    assert_eq!((r.eps_faults, r.counts_ok), (Some(2), Some(false)));
+    // A fault outside the ECU's stream must not fault the EPS.
+    let cut = FaultEvent {
+        at: Duration::from_secs(10),
+        kind: FaultKind::Load(Duration::from_secs(1)),
+    };
+    let r = judge_with_eps(cut, &swa(20_000, |_, v| v), &twice);
+    assert_eq!((r.eps_faults, r.eps_faults_expected), (Some(2), 0));
+    assert_eq!(r.counts_ok, Some(false));
+    let r = judge_with_eps(cut, &swa(20_000, |_, v| v), &never);
+    assert!(r.recovered && r.counts_ok == Some(true), "{r:?}");
+}
+
+fn car_facts() -> (RunFacts, Expected) {
+    // good_facts' schedule and the ECU stream's three faults.
+    let s = FaultSchedule::parse("crcx5@10s,ecucut@20s,ecucrcx3@30s,ecucounter@40s").unwrap();
+    let e = expected(&s, &LinkEnv::default());
+    assert_eq!(
+        e.car,
+        CarExpected {
+            checksum_errors: 3,
+            counter_errors: 2,
+            dropouts: 1,
+            temporary_faults: 3,
+        }
+    );
+    let (mut f, plain) = good_facts();
+    assert_eq!(e.diag, plain.diag, "the plant's own dialect is untouched");
+    f.injected.ecu_crc = 3;
+    f.injected.ecu_counter_jumps = 1;
+    f.injected.ecu_cuts = 1;
+    f.car = Some(CarFacts {
+        profile: "toyota_tss2".into(),
+        requests_on_wire: 4000,
+        request_frames: 4000,
+        checksum_errors: 3,
+        counter_errors: 2,
+        dropouts: 1,
+        temporary_faults: 3,
+        ..CarFacts::default()
+    });
+    (f, e)
+}
+
+#[test]
+fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
+    let judge = |f: &RunFacts, e: &Expected| {
+        let c = f.car.as_ref().unwrap();
+        wire::car_eps_counted(f, c, &e.car)
+    };
+    let (f, e) = car_facts();
+    let i = judge(&f, &e);
+    assert_eq!(i.pass, Some(true), "{}", i.figure);
+    assert_eq!(i.name, CAR_EPS_INVARIANT);
+    assert!(evaluate(&f, &e).iter().any(|i| i.name == CAR_EPS_INVARIANT));
+    let (plain, _) = good_facts();
+    assert!(!evaluate(&plain, &e)
+        .iter()
+        .any(|i| i.name == CAR_EPS_INVARIANT));
+    let broken: [fn(&mut CarFacts); 6] = [
+        |c| c.temporary_faults += 1,
+        |c| c.permanent_faults = 1,
+        |c| c.request_frames -= 1,
+        |c| c.checksum_errors += 1,
+        |c| c.counter_errors -= 1,
+        |c| c.dlc_errors = 1,
+    ];
+    for (k, b) in broken.iter().enumerate() {
+        let (mut f, e) = car_facts();
+        b(f.car.as_mut().unwrap());
+        assert_eq!(judge(&f, &e).pass, Some(false), "case {k}");
+    }
+    // A platform stall that silenced the simulator may add a dropout and its fault.
+    let (mut f, e) = car_facts();
+    f.gaps.unscheduled.push((15.0, 80.0));
+    f.gaps.unscheduled_over = 1;
+    let c = f.car.as_mut().unwrap();
+    c.dropouts += 1;
+    c.temporary_faults += 1;
+    let i = judge(&f, &e);
+    assert_eq!(i.pass, Some(true), "{}", i.figure);
+    assert!(i.figure.contains("1 platform stalls"), "{}", i.figure);
 }

@@ -1,7 +1,8 @@
 //! The wire invariants: what the plant sent is sane, the faults reached the wire as scheduled,
 //! the bridge counted each exactly, and no frame was lost that was not injected lost.
 
-use super::{inv, Expected, Invariant, RunFacts, StreamGaps};
+use super::CAR_EPS_INVARIANT;
+use super::{inv, CarExpected, CarFacts, Expected, Invariant, RunFacts, StreamGaps};
 use crate::soak::monitor::DIAG_NAMES;
 
 /// Every output frame decoded, none bad, none clamped or NaN in the bridge.
@@ -14,7 +15,7 @@ pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
         format!(
             "{} output frames decoded (steering {}, rack {}, status {}, diag {}): {} bad CRC, \
              {} wrong DLC, {} unknown id, {} out of range, {} non-finite; bridge clamped {}, \
-             NaN {}; SWA {:+.1}..{:+.1} deg, rack force {:+.0}..{:+.0} N",
+             NaN {}; SWA {:+.1}..{:+.1} deg, rack force {:+.0}..{:+.0} N{}",
             o.total(),
             o.frames[0],
             o.frames[1],
@@ -30,7 +31,61 @@ pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
             o.swa_min.to_degrees(),
             o.swa_max.to_degrees(),
             o.force_min,
-            o.force_max
+            o.force_max,
+            if f.car.is_some() {
+                format!(
+                    "; car EPS frames {} ({} with a wrong length, checksum or counter)",
+                    o.car_frames, o.car_bad
+                )
+            } else {
+                String::new()
+            }
+        ),
+    )
+}
+
+/// The car EPS received every request the ECU sent, counted the injected checksum and
+/// counter errors exactly, and faulted once per ECU-stream fault (a platform stall that
+/// silenced the simulator beyond the EPS's dropout time may add a dropout each), never
+/// permanently.
+pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> Invariant {
+    let stalls = f.gaps.unscheduled_count();
+    let within = |got: u64, want: u64| (want..=want + stalls).contains(&got);
+    let ok = c.requests_on_wire > 0
+        && c.request_frames == c.requests_on_wire
+        && c.checksum_errors == e.checksum_errors
+        && c.counter_errors == e.counter_errors
+        && c.dlc_errors == 0
+        && within(c.dropouts, e.dropouts)
+        && within(c.temporary_faults, e.temporary_faults)
+        && c.permanent_faults == 0;
+    inv(
+        CAR_EPS_INVARIANT,
+        ok,
+        format!(
+            "{}: the EPS received {} of the ECU's {} torque requests; EPS/expected: checksum \
+             errors {}/{}, counter errors {}/{}, dlc errors {}/0, dropouts {}/{}, temporary \
+             faults {}/{}, permanent faults {}/0{}; the ECU withheld {} requests while the EPS \
+             reported a fault",
+            c.profile,
+            c.request_frames,
+            c.requests_on_wire,
+            c.checksum_errors,
+            e.checksum_errors,
+            c.counter_errors,
+            e.counter_errors,
+            c.dlc_errors,
+            c.dropouts,
+            e.dropouts,
+            c.temporary_faults,
+            e.temporary_faults,
+            c.permanent_faults,
+            if stalls > 0 {
+                format!(" ({stalls} platform stalls may add a dropout each)")
+            } else {
+                String::new()
+            },
+            c.requests_withheld
         ),
     )
 }
@@ -39,6 +94,7 @@ pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
 pub(super) fn injected_as_scheduled(f: &RunFacts, e: &Expected) -> Invariant {
     let w = &f.wire;
     let jumps_ok = counter_jumps_ok(f, e);
+    // The ECU's faults are judged by the car EPS's invariant; here only their injection.
     let inj_ok = f.injected == e.injected
         && w.bad_crc == e.injected.crc
         && w.bad_dlc == e.injected.dlc

@@ -30,6 +30,10 @@ pub struct SoakOptions {
     pub amplitude_nm: f64,
     /// Vehicle speed, km/h.
     pub speed_kmh: f64,
+    /// `can.profile`: the simulator plays the car's lane-keeping ECU too.
+    pub ecu: Option<&'static io_can::profile::CarProfile>,
+    /// The ECU's constant lane-keeping request, handwheel Nm.
+    pub lane_keep_nm: f64,
     /// The command line, for the logs' comments.
     pub command: String,
     /// Test knob: the EPAS loop made slower by this much per tick (see

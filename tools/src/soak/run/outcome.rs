@@ -147,6 +147,9 @@ fn whole_run_facts(
             unknown: inj.unknown,
             range: inj.range,
             cuts: inj.cuts,
+            ecu_crc: inj.ecu_crc,
+            ecu_counter_jumps: inj.ecu_counter_jumps,
+            ecu_cuts: inj.ecu_cuts,
         },
         sim_tx_errors: e.sim.tx_errors,
         gaps: StreamGaps::classify(&m.long_gaps, plan.env.link_timeout, e.t0, &p.injected),
@@ -169,7 +172,26 @@ fn whole_run_facts(
         },
         wakeup_factor: rt.wakeup_vs_baseline_factor,
         allowed_compute_overruns: rt.allowed_compute_overruns,
+        car: car_facts(e, m),
     }
+}
+
+/// The car EPS's counters from the link and its ECU's from the simulator (`can.profile`).
+fn car_facts(e: &Ended, m: &Monitor) -> Option<invariants::CarFacts> {
+    let car = e.link.car?;
+    let s = car.stats;
+    Some(invariants::CarFacts {
+        profile: car.profile.to_string(),
+        requests_on_wire: m.wire.ecu_requests,
+        request_frames: s.request_frames,
+        checksum_errors: s.checksum_errors,
+        counter_errors: s.counter_errors,
+        dlc_errors: s.dlc_errors,
+        dropouts: s.dropouts,
+        temporary_faults: s.temporary_faults,
+        permanent_faults: s.permanent_faults,
+        requests_withheld: e.sim.ecu.map_or(0, |u| u.requests_withheld),
+    })
 }
 
 /// The loops' counters and percentiles; with runtime.chassis = "can" no chassis loop ran
@@ -362,6 +384,7 @@ pub(super) fn write_soak_json(
             "rx_errors": e.sim.rx_errors,
         },
         "monitor": {"outputs": m.out, "wire": m.wire, "first_bad": m.first_bad},
+        "car": car_section(e),
         "expected": j.expected,
         "faults": p.judged,
         "invariants": j.invariants,
@@ -376,6 +399,30 @@ pub(super) fn write_soak_json(
     std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+/// With a car profile: the EPS's counters (the link) and what its ECU sent and read.
+fn car_section(e: &Ended) -> Value {
+    let Some(car) = e.link.car else {
+        return Value::Null;
+    };
+    let s = car.stats;
+    json!({
+        "profile": car.profile,
+        "eps": {
+            "request_frames": s.request_frames,
+            "checksum_errors": s.checksum_errors,
+            "counter_errors": s.counter_errors,
+            "dlc_errors": s.dlc_errors,
+            "dropouts": s.dropouts,
+            "temporary_faults": s.temporary_faults,
+            "permanent_faults": s.permanent_faults,
+            "tx_frames": s.tx_frames,
+            "state_at_end": format!("{:?}", car.state),
+            "last_fault": car.last_fault.map(|c| format!("{c:?}")),
+        },
+        "ecu": e.sim.ecu.map(|u| u.json()),
+    })
 }
 
 fn soak_section(plan: &Plan, e: &Ended, p: &Progress) -> Value {
@@ -395,6 +442,7 @@ fn soak_section(plan: &Plan, e: &Ended, p: &Progress) -> Value {
         "tolerance": o.tolerance,
         "driver": {"amplitude_nm": o.amplitude_nm, "period_s": t.period.as_secs_f64(),
                    "speed_kmh": o.speed_kmh},
+        "lane_keep_nm": o.ecu.map(|_| o.lane_keep_nm),
         "bus_prefix": plan.setup.bus_prefix,
         "chassis_incarnations": e.chassis.started,
         "chassis_provider": steerplant::chassis_slot::provider_json(&plan.setup.config),

@@ -4,6 +4,7 @@
 
 use super::chassis::Incarnations;
 use super::load::LoadWorker;
+use super::options::SoakOptions;
 use super::setup::Plan;
 use super::words::fmt_t;
 use crate::can_link::{self, CanLink, CanOptions, DriveConfig, DriveEmulator, DriveSummary};
@@ -181,7 +182,8 @@ fn start_epas(plan: &Plan, grid: u64) -> Result<EpasRole> {
 /// depend on the load of this machine.
 fn start_simulator(plan: &Plan, port: Box<dyn Transport + Send>) -> Result<SimulatorRole> {
     let o = plan.opts;
-    let mut dcfg = DriveConfig::new(sine_source(o.timing.period, o.amplitude_nm, o.speed_kmh));
+    let mut dcfg = DriveConfig::new(sine_source(o));
+    dcfg.ecu = o.ecu;
     dcfg.repeat = true;
     dcfg.duration = None;
     dcfg.status_every = Duration::from_secs(3600);
@@ -204,24 +206,15 @@ fn start_simulator(plan: &Plan, port: Box<dyn Transport + Send>) -> Result<Simul
     })
 }
 
-/// A pure sine of `period` and `amplitude` at `speed_kmh`, sampled every ms (the emulator
-/// interpolates linearly and repeats it).
-fn sine_source(period: Duration, amplitude: f64, speed_kmh: f64) -> TorqueSource {
-    let n = period.as_millis().max(2) as usize;
-    let p = period.as_secs_f64();
-    let points = (0..=n)
-        .map(|k| {
-            let t = k as f64 * 1e-3;
-            let t = t.min(p);
-            (
-                t,
-                amplitude * (2.0 * std::f64::consts::PI * t / p).sin(),
-                speed_kmh,
-            )
-        })
-        .collect();
-    TorqueSource::Csv {
-        name: format!("soak sine {amplitude} Nm, {p} s, {speed_kmh} km/h"),
-        points,
+/// The soak's source: a pure sine of the soak's period, amplitude and speed; with a car
+/// profile, the constant lane-keeping request its ECU sends.
+fn sine_source(o: &SoakOptions) -> TorqueSource {
+    let (p, a, v) = (o.timing.period.as_secs_f64(), o.amplitude_nm, o.speed_kmh);
+    TorqueSource::Sine {
+        name: format!("soak sine {a} Nm, {p} s, {v} km/h"),
+        period_s: p,
+        amplitude_nm: a,
+        speed_kmh: v,
+        lane_keep_nm: o.ecu.map(|_| o.lane_keep_nm),
     }
 }

@@ -146,6 +146,9 @@ impl Sampler<'_, '_> {
             FaultKind::Range(n) => faults.out_of_range_torque(n, RANGE_RAW),
             FaultKind::Load(d) => roles.load.load(d),
             FaultKind::RackLoad(d) => faults.pause_rack_load(d),
+            FaultKind::EcuCut(d) => faults.cut_ecu(d),
+            FaultKind::EcuChecksum(n) => faults.corrupt_ecu_checksum(n),
+            FaultKind::EcuCounter(k) => faults.jump_ecu_counter(k),
             FaultKind::Chassis(d) => {
                 roles.chassis.kill()?;
                 p.restart_at = Some(now + d.as_nanos() as u64);
@@ -212,7 +215,7 @@ impl Sampler<'_, '_> {
         let w = ev.windows(t);
         // Copied out at once: the simulator's thread (SCHED_FIFO) records every frame into
         // the monitor, so this thread must not hold it while it writes files and judges.
-        let (swa, status, diag_before, diag_after, long_gaps) = {
+        let (swa, status, diag_before, diag_after, long_gaps, eps) = {
             let m = self.monitor()?;
             (
                 m.swa_between(self.ns(w.ref_start), self.ns(slide_to)),
@@ -220,6 +223,9 @@ impl Sampler<'_, '_> {
                 m.diag_at(self.ns(w.start).saturating_sub(1)),
                 m.diag_at(self.ns(w.check_end)),
                 m.long_gaps.clone(),
+                m.car
+                    .is_some()
+                    .then(|| m.eps_between(self.ns(w.ref_start), self.ns(slide_to))),
             )
         };
         let data = EventData {
@@ -230,6 +236,7 @@ impl Sampler<'_, '_> {
             diag_before,
             diag_after,
             slide_to: Some(slide_to),
+            eps: eps.as_deref(),
         };
         if let Err(e) = write_event_files(&plan.opts.out, p.judged.len(), &ev, t, self.t0, &swa) {
             eprintln!("soak: writing the plot of {}: {e:#}", ev.kind);
@@ -293,14 +300,15 @@ impl Sampler<'_, '_> {
 /// A judged fault in one line: detection, fault bits, SWA against its tolerance, counts.
 fn judged_words(r: &EventResult) -> String {
     format!(
-        "{}: detected {}, fault bits cleared {}, SWA rms {:.3} deg (tolerance {:.2}, window \
-         {:.2}-{:.2} s{}), counts {}{}",
+        "{}: detected {}, moved SWA by up to {:.2} deg, fault bits cleared {}, SWA rms {:.3} deg \
+         (tolerance {:.2}, window {:.2}-{:.2} s{}), counts {}{}",
         r.spec,
         match r.detected {
             Some(true) => format!("yes ({:.1} ms)", r.detect_ms.unwrap_or(0.0)),
             Some(false) => "NO".into(),
             None => "n/a".into(),
         },
+        r.during_max_deg,
         if r.cleared { "yes" } else { "NO" },
         r.rms_deg,
         r.tol_deg,
@@ -311,10 +319,14 @@ fn judged_words(r: &EventResult) -> String {
             Some(_) => String::new(),
             None => ", NOT recovered".into(),
         },
-        match r.counts_ok {
-            Some(true) => "exact",
-            Some(false) => "WRONG",
-            None => "no PLANT_DIAG",
+        match (r.counts_ok, r.eps_faults) {
+            (Some(true), _) => "exact".to_string(),
+            (Some(false), Some(n)) if n != r.eps_faults_expected => format!(
+                "WRONG (EPS steering faults {n}, expected {})",
+                r.eps_faults_expected
+            ),
+            (Some(false), _) => "WRONG".to_string(),
+            (None, _) => "no PLANT_DIAG".to_string(),
         },
         match &r.disturbed_by {
             Some(d) => format!(" - NOT JUDGED: {d}"),

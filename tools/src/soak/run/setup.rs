@@ -68,7 +68,7 @@ pub(super) fn prepare<'a>(config: &'a PlantConfig, opts: &'a SoakOptions) -> Res
     let platform = PlatformFacts::detect();
     let loopback = opts.can == LOOPBACK;
     let over_can = config.runtime.chassis_provider() == ChassisProvider::Can;
-    check_fault_kinds(&opts.schedule, over_can)?;
+    check_fault_kinds(&opts.schedule, over_can, opts.ecu.is_some())?;
     let env = LinkEnv {
         link_timeout: can_link::bridge_config(&config.can).link_timeout,
         unknown_filtered: !loopback,
@@ -80,7 +80,13 @@ pub(super) fn prepare<'a>(config: &'a PlantConfig, opts: &'a SoakOptions) -> Res
     let setup = plant_setup(config)?;
     let db = can_link::load_dbc(None)?;
     let history = monitor_history(&opts.schedule, &opts.timing) + Duration::from_secs(5);
-    let mon = Arc::new(Mutex::new(Monitor::new(&db, history, env.link_timeout)?));
+    let mut monitor = Monitor::new(&db, history, env.link_timeout)?;
+    if let Some(p) = opts.ecu {
+        monitor = monitor
+            .with_car(p, history)
+            .map_err(|e| anyhow!("car profile {}: {e}", p.name))?;
+    }
+    let mon = Arc::new(Mutex::new(monitor));
     let facts = RunFacts {
         start_time: iso8601(std::time::SystemTime::now()),
         command: comment.clone(),
@@ -104,9 +110,17 @@ pub(super) fn prepare<'a>(config: &'a PlantConfig, opts: &'a SoakOptions) -> Res
     })
 }
 
-/// A chassis fault needs a chassis loop; a rack-load pause needs the simulator's vehicle model.
-fn check_fault_kinds(schedule: &FaultSchedule, over_can: bool) -> Result<()> {
+/// A chassis fault needs a chassis loop; a rack-load pause needs the simulator's vehicle
+/// model; a fault in the ECU's stream needs a car profile.
+fn check_fault_kinds(schedule: &FaultSchedule, over_can: bool, ecu: bool) -> Result<()> {
     for e in &schedule.events {
+        if e.kind.in_ecu_stream() && !ecu {
+            bail!(
+                "fault schedule: {} is a fault in a car ECU's torque requests, and no car \
+                 profile is set: give can.profile (e.g. --set can.profile=toyota_tss2)",
+                e.kind
+            );
+        }
         match (e.kind, over_can) {
             (FaultKind::Chassis(_), true) => bail!(
                 "fault schedule: {} needs a chassis loop; with runtime.chassis = \"can\" pause \
@@ -147,4 +161,21 @@ fn monitor_history(schedule: &FaultSchedule, t: &Timing) -> Duration {
         })
         .max()
         .unwrap_or(Duration::ZERO)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_fault_kind_needs_what_it_disturbs() {
+        let s = |spec: &str| FaultSchedule::parse(spec).unwrap();
+        let e = check_fault_kinds(&s("ecucut@10s"), false, false).unwrap_err();
+        assert!(e.to_string().contains("give can.profile"), "{e}");
+        check_fault_kinds(&s("ecucut@10s,ecucrc@20s,ecucounter@30s"), false, true).unwrap();
+        check_fault_kinds(&s("ecucrc@10s"), true, true).unwrap();
+        assert!(check_fault_kinds(&s("chassis@10s"), true, false).is_err());
+        assert!(check_fault_kinds(&s("rackload@10s"), false, false).is_err());
+        check_fault_kinds(&s("cut@10s,rackload@20s"), true, false).unwrap();
+    }
 }
