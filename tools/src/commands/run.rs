@@ -122,16 +122,12 @@ verdict failed (also after SIGINT/SIGTERM). 2: an error, the plant did not run.
 compute p99.9, which N ticks of the run may exceed as long as they are under 0.1 % of them.
 On a terminal a status line every few seconds shows the run's progress (--quiet: none).";
 
-fn percentiles_json(p: &Percentiles) -> Value {
-    json!({"p50": p.p50, "p99": p.p99, "p999": p.p999, "max": p.max})
-}
-
 fn loop_json(r: Option<&PlantLoopResult>) -> Value {
     match r {
         None => json!({
             "present": false, "ticks": 0, "overruns": 0,
-            "wakeup_ns": percentiles_json(&Percentiles::default()),
-            "compute_ns": percentiles_json(&Percentiles::default()),
+            "wakeup_ns": json!(&Percentiles::default()),
+            "compute_ns": json!(&Percentiles::default()),
         }),
         Some(r) => {
             let c = &r.summary.counters;
@@ -139,9 +135,9 @@ fn loop_json(r: Option<&PlantLoopResult>) -> Value {
                 "present": true,
                 "ticks": c.ticks,
                 "overruns": c.overruns,
-                "wakeup_ns": percentiles_json(&r.report.wakeup_percentiles()),
-                "compute_ns": percentiles_json(&r.report.compute_percentiles()),
-                "period_ns": percentiles_json(&r.report.period_percentiles()),
+                "wakeup_ns": json!(&r.report.wakeup_percentiles()),
+                "compute_ns": json!(&r.report.compute_percentiles()),
+                "period_ns": json!(&r.report.period_percentiles()),
                 "skipped": c.skipped,
                 "compute_overruns": c.compute_overruns,
                 "budget_misses": c.budget_misses,
@@ -687,8 +683,8 @@ pub fn run(config: &PlantConfig, args: &RunArgs) -> Result<()> {
                     "frames_in": r.frames_in,
                     "frames_out": r.frames_out,
                     "rt_status": r.rt_status,
-                    "e2e_ns": percentiles_json(&r.e2e_percentiles),
-                    "tick_to_wire_ns": percentiles_json(&r.tick_to_wire_percentiles),
+                    "e2e_ns": json!(&r.e2e_percentiles),
+                    "tick_to_wire_ns": json!(&r.tick_to_wire_percentiles),
                     "sync": r.sync,
                     "ticks_answered": r.ticks_answered,
                     "epas_gaps": r.epas_gaps,

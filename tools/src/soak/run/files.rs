@@ -4,8 +4,6 @@
 use crate::soak::invariants;
 use crate::soak::schedule::{FaultEvent, Timing};
 use anyhow::Result;
-use rt_core::runtime::Percentiles;
-use serde_json::{json, Value};
 use std::path::Path;
 use std::time::Duration;
 
@@ -72,9 +70,4 @@ pub(super) fn write_event_files(
         ));
     std::fs::write(d.join(format!("{name}.svg")), chart.to_svg())?;
     Ok(())
-}
-
-pub(super) fn pct_json(p: &Percentiles) -> Value {
-    json!({"p50": p.p50, "p90": p.p90, "p99": p.p99, "p999": p.p999, "max": p.max,
-           "count": p.count, "mean": p.mean})
 }

@@ -1,7 +1,6 @@
 //! The soak's end: its roles stopped in order, the whole-run invariants and the real-time
 //! rules judged, `soak.json` written, the verdict printed and the report generated.
 
-use super::files::pct_json;
 use super::roles::Roles;
 use super::sampling::Progress;
 use super::setup::Plan;
@@ -468,8 +467,8 @@ fn epas_section(e: &Ended) -> Value {
         c,
         json!({
             "rt_allocations": s.rt_allocations,
-            "wakeup_ns": pct_json(&e.epas_report.wakeup_percentiles()),
-            "compute_ns": pct_json(&e.epas_report.compute_percentiles()),
+            "wakeup_ns": json!(&e.epas_report.wakeup_percentiles()),
+            "compute_ns": json!(&e.epas_report.compute_percentiles()),
             "rt_status": s.status,
             "plant": e.epas_counters.snapshot(),
         }),
@@ -504,8 +503,8 @@ fn chassis_section(e: &Ended) -> Value {
             "incarnations": e.chassis.started,
             "supervision": ch.supervision,
             "model_fault": ch.model_fault,
-            "wakeup_ns": pct_json(&Percentiles::of(&ch.wakeup)),
-            "compute_ns": pct_json(&Percentiles::of(&ch.compute)),
+            "wakeup_ns": json!(&Percentiles::of(&ch.wakeup)),
+            "compute_ns": json!(&Percentiles::of(&ch.compute)),
         }),
     )
 }
@@ -518,8 +517,8 @@ fn can_section(e: &Ended, j: &Judged) -> Value {
         "frames_out": l.frames_out,
         "bridge": l.bridge,
         "bridge_since_warmup": j.bridge,
-        "e2e_ns": pct_json(&l.e2e_percentiles),
-        "tick_to_wire_ns": pct_json(&l.tick_to_wire_percentiles),
+        "e2e_ns": json!(&l.e2e_percentiles),
+        "tick_to_wire_ns": json!(&l.tick_to_wire_percentiles),
         "sync": l.sync,
         "epas_gaps": l.epas_gaps,
         "stale_outputs": l.stale_outputs,
