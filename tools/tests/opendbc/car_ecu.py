@@ -132,7 +132,8 @@ def packet(ffi, address, data, bus=0):
   return p
 
 
-# The rest of the car at 50 km/h with cruise engaged: every other message CarState reads,
+# The rest of the car at 50 km/h with cruise engaged (Toyota: from 0.5 s, toyota_values):
+# every other message CarState reads,
 # packed by opendbc (checksums, counters) with these values, all others zero.
 TOYOTA_VALUES = {
   "WHEEL_SPEEDS": {f"WHEEL_SPEED_{w}": 50.0 for w in ("FL", "FR", "RL", "RR")},
@@ -201,9 +202,19 @@ def hyundai_values(frame):
   return v
 
 
+def toyota_values(frame):
+  """The Toyota driver engages cruise at 0.5 s, once every message the panda checks has
+  arrived: the panda's lag check (safety_tick) clears controls_allowed for a message not yet
+  received, and only a new rising edge of CRUISE_ACTIVE allows controls again, so an
+  engagement before the plant's slowest frame (EPS_STATUS, 25 Hz) would be lost."""
+  v = dict(TOYOTA_VALUES)
+  v["PCM_CRUISE"] = dict(v["PCM_CRUISE"], CRUISE_ACTIVE=1 if frame >= 50 else 0)
+  return v
+
+
 def rest_of_car(CI, packers, bus_of, frame):
   out = []
-  values = TOYOTA_VALUES if PROFILE == "toyota_tss2" else hyundai_values(frame)
+  values = toyota_values(frame) if PROFILE == "toyota_tss2" else hyundai_values(frame)
   names = set()
   for bus, cp in CI.can_parsers.items():
     if cp is None:
