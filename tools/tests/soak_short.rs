@@ -215,7 +215,7 @@ fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
             "ecucut@10s,ecucrc@20s,ecucounter@30s,cut1s@40s",
         ];
         let (mut out, mut j) = run_soak_with(&dir, &args);
-        if worth_another_run(&j) {
+        if worth_another_run(&j) || j["platform_stalls"]["disturbed"] == true {
             println!(
                 "{profile}: first soak disturbed by the platform ({:?}), running it again",
                 failed_invariants(&j)
@@ -253,16 +253,22 @@ fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
             out.status
         );
         let car = &j["car"];
-        assert_eq!(car["profile"], profile);
-        assert_eq!(car["eps"]["temporary_faults"], 3, "{profile}: {car}");
+        assert_eq!(car["eps"]["profile"], profile);
         assert_eq!(car["eps"]["permanent_faults"], 0, "{profile}: {car}");
-        assert_eq!(car["eps"]["state_at_end"], "Active", "{profile}: {car}");
-        let withheld = car["ecu"]["requests_withheld"].as_u64().unwrap();
-        // Each fault's 1 s hold withdraws about 100 requests at 100 Hz.
-        assert!(
-            (250..=400).contains(&withheld),
-            "{profile}: {withheld} requests withheld"
-        );
+        // The ECU disengaged at its end: not a dropout.
+        assert_eq!(car["eps_state_at_end"], "Ready", "{profile}: {car}");
+        // A stall that silenced the ECU beyond the EPS's dropout time may add a fault (the
+        // invariant above allows it); the exact figures only hold without one.
+        if j["platform_stalls"]["ecu_request_gaps_unscheduled"] == 0 {
+            assert_eq!(car["eps"]["temporary_faults"], 3, "{profile}: {car}");
+            assert_eq!(car["eps"]["dropouts"], 1, "{profile}: {car}");
+            // Each fault's 1 s hold withdraws about 100 requests at 100 Hz.
+            let withheld = car["ecu"]["requests_withheld"].as_u64().unwrap();
+            assert!(
+                (250..=400).contains(&withheld),
+                "{profile}: {withheld} requests withheld"
+            );
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -226,6 +226,13 @@ pub enum EpsState {
     PermanentFault = 3,
 }
 
+impl EpsState {
+    /// A steering fault, temporary or permanent (the car's code withdraws its request).
+    pub fn is_fault(self) -> bool {
+        matches!(self, EpsState::TemporaryFault | EpsState::PermanentFault)
+    }
+}
+
 /// A fault rule on the steering motion while the request is active.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum MotionLimit {

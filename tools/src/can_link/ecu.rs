@@ -89,10 +89,7 @@ impl Ecu {
             return None;
         }
         self.next_due_ns = (self.next_due_ns + period).max(now_ns + period / 2);
-        let faulted = matches!(
-            self.reader.report().state,
-            Some(EpsState::TemporaryFault | EpsState::PermanentFault)
-        );
+        let faulted = self.reader.report().state.is_some_and(EpsState::is_fault);
         let (nm, active) = if faulted { (0.0, false) } else { request };
         self.stats.requests_withheld += u64::from(faulted && request.1);
         let f = self.enc.encode_nm(nm, active);
@@ -108,6 +105,13 @@ impl Ecu {
             });
         }
         Some(f)
+    }
+
+    /// The request that disengages the ECU (request bit clear, zero torque): sent last, so the
+    /// EPS does not take the ECU's silence for a dropout.
+    pub fn disengage(&mut self) -> Frame {
+        self.stats.requests_sent += 1;
+        self.enc.encode_nm(0.0, false)
     }
 
     /// Skips `n` values of the request counter (fault injection).
@@ -158,10 +162,10 @@ impl EcuStats {
         let ms =
             |v: Option<u64>| v.map_or("-".to_string(), |v| format!("{:.1} ms", v as f64 / 1e6));
         format!(
-            "ecu {}: requests sent {} ({} active, max {:.2} Nm, {} withheld at an EPS fault); EPS frames {} (dlc {} checksum \
-             {} counter errors {}), state {:?} (seen {:#06b}), EPS torque {:+.2} Nm (min {:+.2}, \
-             max {:+.2}), angle {:+.2} deg ({:+.2}..{:+.2}), override frames {}; request -> EPS frame {}, -> angle \
-             moved {MOVED_DEG} deg {}",
+            "ecu {}: requests sent {} ({} active, max {:.2} Nm, {} withheld at an EPS fault); \
+             EPS frames {} (dlc {} checksum {} counter errors {}), state {:?} (seen {:#06b}), EPS \
+             torque {:+.2} Nm (min {:+.2}, max {:+.2}), angle {:+.2} deg ({:+.2}..{:+.2}), \
+             override frames {}; request -> EPS frame {}, -> angle moved {MOVED_DEG} deg {}",
             self.profile,
             self.requests_sent,
             self.requests_active,

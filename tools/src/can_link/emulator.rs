@@ -1004,6 +1004,9 @@ impl<T: Transport> DriveEmulator<T> {
             }
             n += 1;
         }
+        if let Some(f) = self.ecu.as_mut().map(Ecu::disengage) {
+            self.send(&f, &mut summary);
+        }
         summary.ticks = n;
         summary.duration_s = last_t;
         summary.injected = self.faults.injected();

@@ -72,7 +72,8 @@ pub struct DriveArgs {
     /// Also play a car's lane-keeping ECU (toyota_tss2, hyundai_classic; the plant's
     /// `can.profile`): the scenario's external_request goes out as the car's torque request
     /// (STEERING_LKA 0x2E4 / LKAS11 0x340, with its counter, checksum and 100 Hz rate) instead
-    /// of ADAS_REQUEST, and the car's EPS frames are read and reported.
+    /// of ADAS_REQUEST, and the car's EPS frames are read and reported. As openpilot does, the
+    /// ECU withdraws its request while the EPS reports a steering fault, and disengages last.
     #[arg(long, value_name = "PROFILE")]
     pub ecu: Option<String>,
     /// With --ecu: send only the ECU's frames (no DRIVER_TORQUE, VEHICLE_SPEED,

@@ -19,6 +19,8 @@ pub const DEFAULT_DURATION: Duration = Duration::from_secs(90);
 /// The driver's sine amplitude, Nm; with a car profile the smaller one (see `--amplitude`).
 pub const DEFAULT_AMPLITUDE_NM: f64 = 3.0;
 pub const DEFAULT_AMPLITUDE_WITH_PROFILE_NM: f64 = 2.0;
+/// With a car profile, the ECU's constant lane-keeping request, handwheel Nm.
+pub const DEFAULT_LANE_KEEP_NM: f64 = 1.0;
 /// Exit status of a soak that ran to its end and failed an invariant.
 pub const EXIT_FAILED: i32 = 1;
 /// Exit status of a soak stopped by SIGINT/SIGTERM (128 + SIGINT, as a shell reports Ctrl-C).
@@ -28,8 +30,8 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 #[command(after_long_help = SPEC_HELP)]
 pub struct SoakArgs {
     /// Length of the soak: `90s`, `30m`, `2h`, `1m30s` (a bare number is seconds). Default: 90 s,
-    /// one round of the default schedule; with `can.profile` one round with the ECU's faults
-    /// (120 s with the default timing).
+    /// one round of the default schedule; with `can.profile` and the default schedule one
+    /// round with the ECU's faults (120 s with the default timing).
     #[arg(long, value_parser = duration::positive, allow_hyphen_values = true)]
     pub duration: Option<Duration>,
     /// Fault schedule `KIND[ARG]@TIME,...` (see below); `default`: rounds of every kind, spread over
@@ -64,18 +66,18 @@ pub struct SoakArgs {
     /// Time before the first fault.
     #[arg(long, default_value = "8s", value_parser = duration::non_negative, allow_hyphen_values = true)]
     pub warmup: Duration,
-    /// Sine amplitude, Nm. Default 3 Nm; with `can.profile` 2 Nm, whose steering rate stays
-    /// within the car EPS's fault limits (3 Nm reaches about 130 deg/s at the default 80 km/h,
-    /// beyond the Toyota EPS's 100 deg/s: it would fault every half period).
-    #[arg(long, allow_negative_numbers = true)]
+    /// Sine amplitude, Nm (0 to 25). Default 3 Nm; with `can.profile` 2 Nm, whose steering rate
+    /// stays within the car EPS's fault limits (3 Nm reaches about 130 deg/s at the default
+    /// 80 km/h, beyond the Toyota EPS's 100 deg/s: it would fault every half period).
+    #[arg(long)]
     pub amplitude: Option<f64>,
     /// Vehicle speed, km/h.
     #[arg(long, default_value_t = 80.0)]
     pub speed: f64,
-    /// With `can.profile`: the lane-keeping torque the car's ECU requests throughout, handwheel
-    /// Nm (held active; the EPS applies it up to the car's maximum).
-    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
-    pub lane_keep: f64,
+    /// With `can.profile`: the lane-keeping torque the car's ECU requests throughout (held
+    /// active), handwheel Nm, within the car's maximum (3 Nm for both profiles). Default 1 Nm.
+    #[arg(long, allow_negative_numbers = true)]
+    pub lane_keep: Option<f64>,
     /// Recovery tolerance: RMS SWA difference <= REL x the reference's peak-to-peak + ABS deg.
     #[arg(long, default_value_t = 0.03)]
     pub tolerance_rel: f64,
@@ -105,8 +107,8 @@ Fault SPEC: comma-separated KIND[ARG]@TIME, TIME from the start of the soak.
   load[<D>]      a busy thread pinned to the EPAS core for D (default 2s)
   rackload[<D>]  runtime.chassis = \"can\": the simulator's RACK_LOAD stopped for D (default 500ms)
   ecucut[<D>]    can.profile: the car ECU's torque requests stopped for D (default 200ms, >= 100ms)
-  ecucrc[xN]     can.profile: N torque requests with a broken checksum (default 3, at most 4)
-  ecucounter[xK] can.profile: one jump of the torque request's counter (default 3, 1..=13)
+  ecucrc[xN]     can.profile: N torque requests with a broken checksum (default 3)
+  ecucounter[xK] can.profile: one jump of the torque request's counter (default 3, 1..=15)
 Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
   --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
 Each fault needs its active time + settle + one period + 0.1 s before the next one (the next
@@ -127,19 +129,51 @@ fn default_round(config: &PlantConfig) -> Vec<FaultKind> {
     )
 }
 
-/// The car profile `can.profile` names (its errors are the CAN link's to report).
+/// The car profile `can.profile` names (`options` has refused an unknown one).
 fn car_profile(config: &PlantConfig) -> Option<&'static CarProfile> {
     io_can::profile::by_name(&config.can.profile)
 }
 
-/// Without `--duration`: 90 s, or with a car profile one default round and its warm-up,
-/// rounded up to the next whole 10 s.
-pub fn default_duration(config: &PlantConfig, timing: &Timing) -> Duration {
-    if car_profile(config).is_none() {
+/// Without `--duration`: 90 s, or with a car profile and the default schedule one default
+/// round and its warm-up, rounded up to the next whole 10 s.
+pub fn default_duration(config: &PlantConfig, args: &SoakArgs, timing: &Timing) -> Duration {
+    if car_profile(config).is_none() || args.faults != "default" {
         return DEFAULT_DURATION;
     }
     let round = timing.warmup + FaultSchedule::round_length(&default_round(config), timing);
     Duration::from_secs(round.as_secs() / 10 * 10 + 10)
+}
+
+/// The driver's sine amplitude: `--amplitude`, else the default for the profile.
+fn amplitude(config: &PlantConfig, args: &SoakArgs) -> Result<f64> {
+    let a = args.amplitude.unwrap_or(if car_profile(config).is_some() {
+        DEFAULT_AMPLITUDE_WITH_PROFILE_NM
+    } else {
+        DEFAULT_AMPLITUDE_NM
+    });
+    if !(0.0..=25.0).contains(&a) {
+        bail!("--amplitude {a}: must be 0 to 25 Nm (the DBC's driver-torque range)");
+    }
+    Ok(a)
+}
+
+/// The ECU's lane-keeping request: `--lane-keep` (only with a car profile), else 1 Nm.
+fn lane_keep(config: &PlantConfig, args: &SoakArgs) -> Result<f64> {
+    let Some(p) = car_profile(config) else {
+        if let Some(nm) = args.lane_keep {
+            bail!("--lane-keep {nm}: the lane-keeping ECU needs a car profile (can.profile)");
+        }
+        return Ok(DEFAULT_LANE_KEEP_NM);
+    };
+    let nm = args.lane_keep.unwrap_or(DEFAULT_LANE_KEEP_NM);
+    let max = p.max_torque_nm();
+    if !nm.is_finite() || nm.abs() > max {
+        bail!(
+            "--lane-keep {nm}: must be within the {} EPS's maximum, +-{max} Nm",
+            p.name
+        );
+    }
+    Ok(nm)
 }
 
 /// The soak's options from its arguments (everything but the run itself).
@@ -150,9 +184,11 @@ pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
         warmup: args.warmup,
         ..Timing::default()
     };
+    // An unknown or unusable profile is named here, before its defaults are chosen.
+    io_can::link::car_eps(config)?;
     let duration = args
         .duration
-        .unwrap_or_else(|| default_duration(config, &timing));
+        .unwrap_or_else(|| default_duration(config, args, &timing));
     if timing.period.as_millis() < 100 {
         bail!("--period must be at least 100 ms");
     }
@@ -189,14 +225,10 @@ pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
         status_every: args.status_every,
         baseline,
         rss_tolerance_kib: args.rss_tolerance_kib,
-        amplitude_nm: args.amplitude.unwrap_or(if car_profile(config).is_some() {
-            DEFAULT_AMPLITUDE_WITH_PROFILE_NM
-        } else {
-            DEFAULT_AMPLITUDE_NM
-        }),
+        amplitude_nm: amplitude(config, args)?,
         speed_kmh: args.speed,
         ecu: car_profile(config),
-        lane_keep_nm: args.lane_keep,
+        lane_keep_nm: lane_keep(config, args)?,
         command: std::env::args().collect::<Vec<_>>().join(" "),
         test_slow_epas: std::time::Duration::from_micros(args.test_slow_epas_us),
     })
@@ -275,6 +307,8 @@ mod tests {
     fn with_a_car_profile_the_default_soak_holds_the_ecu_faults_too() {
         let mut config = PlantConfig::embedded_default();
         config.can.profile = "toyota_tss2".into();
+        // What the command line's configuration loading sets for the profile.
+        config.controller.external.rate_up = io_can::profile::toyota::TSS2.slew_nm_per_s();
         let args = Cli::parse_from(["soak"]).soak;
         let opts = options(&config, &args).expect("the defaults must work together");
         // 84.8 s of the plain round + 29.0 s for the ECU's three faults, rounded up.
@@ -299,6 +333,31 @@ mod tests {
             (plain.duration, plain.amplitude_nm, plain.ecu),
             (DEFAULT_DURATION, DEFAULT_AMPLITUDE_NM, None)
         );
+        // A schedule of one's own keeps the 90 s default.
+        let custom = Cli::parse_from(["soak", "--faults", "ecucut@10s"]).soak;
+        assert_eq!(
+            options(&config, &custom).unwrap().duration,
+            DEFAULT_DURATION
+        );
+        // Bad values are named.
+        let err = |config: &PlantConfig, argv: &[&str]| {
+            options(config, &Cli::parse_from(argv).soak)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err(&config, &["soak", "--lane-keep", "4"]);
+        assert!(e.contains("+-3 Nm"), "{e}");
+        let e = err(
+            &PlantConfig::embedded_default(),
+            &["soak", "--lane-keep", "1"],
+        );
+        assert!(e.contains("needs a car profile"), "{e}");
+        let e = err(&config, &["soak", "--amplitude", "NaN"]);
+        assert!(e.contains("0 to 25 Nm"), "{e}");
+        let mut typo = config.clone();
+        typo.can.profile = "toyota".into();
+        let e = err(&typo, &["soak"]);
+        assert!(e.contains("no such car profile"), "{e}");
     }
 
     #[test]

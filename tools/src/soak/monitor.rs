@@ -206,6 +206,12 @@ pub struct Monitor {
     pub car: Option<EpsReader>,
     /// Recent EPS states (one per EPS frame).
     pub eps: Ring<EpsSample>,
+    /// (start, length) ns of every gap between the ECU's requests longer than the EPS's
+    /// dropout time minus [`NEAR_TIMEOUT_NS`] (the scheduled ECU cuts and platform stalls).
+    pub ecu_long_gaps: Vec<(u64, u64)>,
+    /// The EPS's dropout time, ns (its request period times its dropout periods).
+    ecu_dropout_ns: u64,
+    last_ecu_request_ns: Option<u64>,
     last_out_counter: [Option<u8>; 4],
     last_steering_ns: Option<u64>,
     last_in_counter: Option<u8>,
@@ -236,6 +242,9 @@ impl Monitor {
             first_bad: None,
             car: None,
             eps: Ring::new(1),
+            ecu_long_gaps: Vec::new(),
+            ecu_dropout_ns: 0,
+            last_ecu_request_ns: None,
             last_out_counter: [None; 4],
             last_steering_ns: None,
             last_in_counter: None,
@@ -253,7 +262,30 @@ impl Monitor {
         let s = history.as_secs_f64().max(1.0);
         self.eps = Ring::new((s * frames_per_s * 1.2) as usize);
         self.car = Some(EpsReader::new(profile)?);
+        self.ecu_dropout_ns = self.ecu_dropout().as_nanos() as u64;
         Ok(self)
+    }
+
+    /// The car EPS's dropout time (zero without a car profile).
+    pub fn ecu_dropout(&self) -> Duration {
+        self.car.as_ref().map_or(Duration::ZERO, |r| {
+            let p = r.profile();
+            Duration::from_secs_f64(p.behaviour.dropout_periods * p.request.period_ms * 1e-3)
+        })
+    }
+
+    /// An ECU request sent at `t_ns`: its gap since the previous one, kept when long.
+    fn on_ecu_request(&mut self, t_ns: u64) {
+        self.wire.ecu_requests += 1;
+        if let Some(p) = self.last_ecu_request_ns {
+            let gap = t_ns.saturating_sub(p);
+            if gap + NEAR_TIMEOUT_NS > self.ecu_dropout_ns
+                && self.ecu_long_gaps.len() < MAX_LONG_GAPS
+            {
+                self.ecu_long_gaps.push((p, gap));
+            }
+        }
+        self.last_ecu_request_ns = Some(t_ns);
     }
 
     /// An EPS frame of the car profile (true), read and checked; false for any other frame.
@@ -412,7 +444,7 @@ impl Monitor {
     pub fn on_input(&mut self, t_ns: u64, f: &Frame) {
         let request_id = self.car.as_ref().map(|r| r.profile().request.id);
         if !f.extended && request_id == Some(f.id) {
-            self.wire.ecu_requests += 1;
+            self.on_ecu_request(t_ns);
             return;
         }
         let l = self.layout;

@@ -17,7 +17,7 @@
 //! | `rackload[<D>]` | pause (default 500ms) | `runtime.chassis = "can"`: the simulator's RACK_LOAD stream stopped for D (stale after `can.rack_load_timeout_ms`) |
 //! | `ecucut[<D>]` | duration (default 200ms, at least 100ms) | `can.profile`: the car ECU's torque requests stopped for D (the EPS's dropout fault) |
 //! | `ecucrc[xN]` | frames (default 3) | `can.profile`: N torque requests with a broken checksum (the EPS's checksum fault) |
-//! | `ecucounter[xK]` | values skipped (default 3, 1..=13) | `can.profile`: one jump of the torque request's counter (the EPS's counter fault) |
+//! | `ecucounter[xK]` | values skipped (default 3, 1..=15) | `can.profile`: one jump of the torque request's counter (the EPS's counter fault) |
 //!
 //! With `runtime.chassis = "can"` there is no chassis loop to stop: the default schedule has
 //! `rackload` in place of `chassis`. With `can.profile` the default round also has the three
@@ -51,8 +51,8 @@ pub const MIN_ECU_CUT: Duration = Duration::from_millis(100);
 pub const ECU_PERIOD: Duration = Duration::from_millis(10);
 /// Time after an ECU-stream fault until the lane-keeping torque is back: the EPS's temporary
 /// fault holds 1 s (both profiles), the ECU asks again at the EPS's next "ready" frame
-/// (EPS_STATUS every 40 ms, MDPS12 every 10 ms) and the EPS ramps the request in (1 Nm at
-/// 3.6 / 3.9 Nm/s: 0.28 s).
+/// (Toyota EPS_STATUS every 40 ms, Hyundai MDPS12 every 20 ms) and the EPS ramps the request
+/// in (1 Nm at 3.6 / 3.9 Nm/s: 0.28 s).
 pub const ECU_RECOVERY: Duration = Duration::from_millis(1500);
 /// Extra time a chassis restart takes beyond its down time (stop at a period boundary, join
 /// the running grid 100 ms ahead).
@@ -139,6 +139,22 @@ impl FaultKind {
         }
     }
 
+    /// The length of a cut of the simulator's DRIVER_TORQUE stream.
+    pub fn driver_cut(&self) -> Option<Duration> {
+        match *self {
+            FaultKind::Cut(d) => Some(d),
+            _ => None,
+        }
+    }
+
+    /// The length of a cut of the car ECU's requests.
+    pub fn ecu_cut(&self) -> Option<Duration> {
+        match *self {
+            FaultKind::EcuCut(d) => Some(d),
+            _ => None,
+        }
+    }
+
     /// A fault in the car ECU's stream (needs `can.profile`).
     pub fn in_ecu_stream(&self) -> bool {
         matches!(
@@ -159,9 +175,20 @@ impl FaultKind {
             }
             FaultKind::Counter(_) | FaultKind::Unknown(_) => Duration::from_millis(1),
             // The EPS faults, holds its fault, and the ECU's torque comes back.
-            FaultKind::EcuCut(d) => d + ECU_RECOVERY,
-            FaultKind::EcuChecksum(n) => ECU_PERIOD * n + ECU_RECOVERY,
-            FaultKind::EcuCounter(_) => ECU_PERIOD + ECU_RECOVERY,
+            FaultKind::EcuCut(_) | FaultKind::EcuChecksum(_) | FaultKind::EcuCounter(_) => {
+                self.ecu_break().unwrap_or_default() + ECU_RECOVERY
+            }
+        }
+    }
+
+    /// How long an ECU-stream fault breaks the requests (the cut, the bad frames, the one
+    /// frame of a counter jump): the EPS faults within it, its dropout time after a cut.
+    pub fn ecu_break(&self) -> Option<Duration> {
+        match *self {
+            FaultKind::EcuCut(d) => Some(d),
+            FaultKind::EcuChecksum(n) => Some(ECU_PERIOD * n),
+            FaultKind::EcuCounter(_) => Some(ECU_PERIOD),
+            _ => None,
         }
     }
 
@@ -296,7 +323,12 @@ impl FaultEvent {
         Windows {
             start: self.at,
             end,
-            detect_end: end + t.detect_after,
+            // An ECU-stream fault shows as soon as the requests break, not after the EPS's
+            // recovery that `end` includes.
+            detect_end: match self.kind.ecu_break() {
+                Some(b) => self.at + b + t.detect_after,
+                None => end + t.detect_after,
+            },
             check_start: if self.kind.disturbs_outputs() {
                 end + t.settle
             } else {
@@ -373,8 +405,9 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
         "ecucrc" => FaultKind::EcuChecksum(parse_count(name, arg, DEFAULT_ECU_CRC)?),
         "ecucounter" => {
             let k = parse_count(name, arg, u32::from(DEFAULT_ECU_COUNTER_SKIP))?;
-            if !(1..=13).contains(&k) {
-                return Err(format!("`{s}`: counter skip must be 1..=13"));
+            // A skip of 16 would look like no jump to Hyundai's 4-bit LKAS11 counter.
+            if !(1..=15).contains(&k) {
+                return Err(format!("`{s}`: counter skip must be 1..=15"));
             }
             FaultKind::EcuCounter(k as u8)
         }
@@ -399,9 +432,7 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
             "`{s}`: at least {} ms (twice the EPS's 50 ms dropout time, so that it faults)",
             MIN_ECU_CUT.as_millis()
         )),
-        FaultKind::EcuChecksum(n) if n >= 5 => Err(format!(
-            "`{s}`: at most 4 frames (5 request periods without a valid frame would be a cut)"
-        )),
+
         _ => Ok(k),
     }
 }
@@ -651,10 +682,20 @@ mod tests {
             .all(|k| k.in_ecu_stream() && k.disturbs_outputs()));
         assert_eq!(kinds[0].active(), ms(1700));
         assert_eq!(kinds[3].active(), ms(1520));
+        // Detected from the break of the requests on, not from after the EPS's recovery.
+        let w = s.events[0].windows(&Timing::default());
+        assert_eq!((w.end, w.detect_end), (ms(11_700), ms(10_700)));
+        assert_eq!(
+            FaultSchedule::parse("ecucrcx20@10s,ecucounterx15@30s")
+                .unwrap()
+                .events[0]
+                .kind,
+            FaultKind::EcuChecksum(20)
+        );
         for bad in [
             "ecucut50ms@10s",
-            "ecucrcx5@10s",
-            "ecucounterx14@10s",
+            "ecucrcx0@10s",
+            "ecucounterx16@10s",
             "ecucrc3@10s",
         ] {
             assert!(FaultSchedule::parse(bad).is_err(), "{bad} should not parse");

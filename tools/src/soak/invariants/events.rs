@@ -201,25 +201,52 @@ pub struct StreamGaps {
 }
 
 impl StreamGaps {
-    /// Sorts the monitor's long gaps into scheduled cuts and platform stalls. A gap belongs to
-    /// a cut when its last frame before the silence is within 20 ms before the cut's injection
-    /// or inside the cut.
+    /// Sorts the monitor's long gaps of the simulator's DRIVER_TORQUE stream into scheduled
+    /// cuts and platform stalls (`timeout`: the link's).
     pub fn classify(
         long_gaps: &[(u64, u64)],
         link_timeout: Duration,
         t0_ns: u64,
         injected: &[FaultEvent],
     ) -> Self {
-        let timeout = link_timeout.as_nanos() as u64;
+        Self::classify_stream(
+            long_gaps,
+            link_timeout,
+            t0_ns,
+            injected,
+            FaultKind::driver_cut,
+        )
+    }
+
+    /// The same for the car ECU's requests (`dropout`: the EPS's dropout time).
+    pub fn classify_ecu(
+        long_gaps: &[(u64, u64)],
+        dropout: Duration,
+        t0_ns: u64,
+        injected: &[FaultEvent],
+    ) -> Self {
+        Self::classify_stream(long_gaps, dropout, t0_ns, injected, FaultKind::ecu_cut)
+    }
+
+    /// A gap belongs to a scheduled cut (`cut_of` gives a kind's cut of this stream) when its
+    /// last frame before the silence is within 20 ms before the cut's injection or inside the
+    /// cut; the others are the platform's.
+    fn classify_stream(
+        long_gaps: &[(u64, u64)],
+        timeout: Duration,
+        t0_ns: u64,
+        injected: &[FaultEvent],
+        cut_of: fn(&FaultKind) -> Option<Duration>,
+    ) -> Self {
+        let timeout = timeout.as_nanos() as u64;
         let mut g = StreamGaps::default();
         for &(start, len) in long_gaps {
             let at = start.saturating_sub(t0_ns) as f64 * 1e-9;
-            let cut = injected.iter().any(|e| match e.kind {
-                FaultKind::Cut(d) => {
+            let cut = injected.iter().any(|e| {
+                cut_of(&e.kind).is_some_and(|d| {
                     let c = e.at.as_secs_f64();
                     at >= c - 0.02 && at <= c + d.as_secs_f64()
-                }
-                _ => false,
+                })
             });
             if cut {
                 g.scheduled_seen += u64::from(len > timeout);
@@ -271,22 +298,18 @@ pub struct EventData<'a> {
     pub eps: Option<&'a [EpsSample]>,
 }
 
-fn faulted(s: EpsState) -> bool {
-    matches!(s, EpsState::TemporaryFault | EpsState::PermanentFault)
-}
-
-/// Transitions into a fault state with their time in `[from, to]` (the sample before `from`
-/// gives the state it starts in).
-fn eps_fault_rises(eps: &[EpsSample], from: u64, to: u64) -> u64 {
-    let mut n = 0;
-    let mut prev = None;
+/// The times of the EPS's transitions into a fault state in `[from, to]` (the sample before
+/// `from` gives the state it starts in).
+fn eps_fault_rises(eps: &[EpsSample], from: u64, to: u64) -> Vec<u64> {
+    let mut rises = Vec::new();
+    let mut prev: Option<EpsState> = None;
     for s in eps.iter().filter(|s| s.t_ns <= to) {
-        if s.t_ns >= from && faulted(s.state) && !prev.is_some_and(faulted) {
-            n += 1;
+        if s.t_ns >= from && s.state.is_fault() && !prev.is_some_and(EpsState::is_fault) {
+            rises.push(s.t_ns);
         }
         prev = Some(s.state);
     }
-    n
+    rises
 }
 
 #[derive(Debug, Clone)]
@@ -357,6 +380,33 @@ fn judge_window(
     }
 }
 
+/// Whether the fault showed in its detection window, and how long after its start: in
+/// PLANT_STATUS, or a fault in the car ECU's stream as a new steering fault in the EPS's
+/// frames. (None, None): not expected to show.
+fn detection(d: &EventData<'_>, w: &Windows, env: &LinkEnv) -> (Option<bool>, Option<f64>) {
+    let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
+    let (from, to) = (abs(w.start), abs(w.detect_end));
+    let first = match detection_bits(&d.event.kind, env) {
+        None if d.event.kind.in_ecu_stream() => d
+            .eps
+            .and_then(|eps| eps_fault_rises(eps, from, to).first().copied()),
+        None => return (None, None),
+        Some((cb, pb)) => d
+            .status
+            .iter()
+            .find(|s| {
+                s.t_ns >= from
+                    && s.t_ns <= to
+                    && (s.can_faults & cb != 0 || s.plant_faults & pb != 0)
+            })
+            .map(|s| s.t_ns),
+    };
+    (
+        Some(first.is_some()),
+        first.map(|t| t.saturating_sub(from) as f64 / 1e6),
+    )
+}
+
 /// Judges one fault: detection in PLANT_STATUS, faults cleared, SWA back within tolerance of
 /// the reference period, PLANT_DIAG counting exactly.
 pub fn judge_event(
@@ -368,30 +418,7 @@ pub fn judge_event(
 ) -> EventResult {
     let w = d.event.windows(t);
     let abs = |x: Duration| d.t0_ns + x.as_nanos() as u64;
-    let in_window = |t: u64| t >= abs(w.start) && t <= abs(w.detect_end);
-    let (detected, detect_ms) = match detection_bits(&d.event.kind, env) {
-        None if d.event.kind.in_ecu_stream() => {
-            let hit = d
-                .eps
-                .unwrap_or_default()
-                .iter()
-                .find(|s| in_window(s.t_ns) && faulted(s.state));
-            (
-                Some(hit.is_some()),
-                hit.map(|s| (s.t_ns.saturating_sub(abs(w.start))) as f64 / 1e6),
-            )
-        }
-        None => (None, None),
-        Some((cb, pb)) => {
-            let hit = d.status.iter().find(|s| {
-                in_window(s.t_ns) && (s.can_faults & cb != 0 || s.plant_faults & pb != 0)
-            });
-            (
-                Some(hit.is_some()),
-                hit.map(|s| (s.t_ns.saturating_sub(abs(w.start))) as f64 / 1e6),
-            )
-        }
-    };
+    let (detected, detect_ms) = detection(d, &w, env);
     // The check window slides by a quarter period until it passes or reaches `slide_to`:
     // a platform stall (or a slow friction memory) inside the first window delays the
     // recovery instead of hiding it; the delay is reported.
@@ -425,7 +452,7 @@ pub fn judge_event(
     let shown_end = abs(w.check_start + shown.shift + len);
     let eps_faults = d
         .eps
-        .map(|eps| eps_fault_rises(eps, abs(w.start), shown_end));
+        .map(|eps| eps_fault_rises(eps, abs(w.start), shown_end).len() as u64);
     let eps_ok = eps_faults.is_none_or(|n| n == eps_expected);
     let (counts_ok, delta) = match (d.diag_before, d.diag_after) {
         (Some(b), Some(a)) => {

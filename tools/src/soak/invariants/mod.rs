@@ -103,6 +103,8 @@ pub struct RunFacts {
     pub sim_tx_errors: u64,
     /// The simulator's stream gaps, scheduled and not.
     pub gaps: StreamGaps,
+    /// With a car profile: the gaps of its ECU's requests beyond the EPS's dropout time.
+    pub ecu_gaps: StreamGaps,
     /// Receive errors of the link's transport.
     pub link_rx_errors: u64,
     pub events: Vec<EventResult>,

@@ -304,6 +304,7 @@ fn good_facts() -> (RunFacts, Expected) {
         },
         sim_tx_errors: 0,
         gaps: StreamGaps::default(),
+        ecu_gaps: StreamGaps::default(),
         link_rx_errors: 0,
         events: vec![EventResult {
             spec: "crcx5@10s".into(),
@@ -753,14 +754,22 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
         b(f.car.as_mut().unwrap());
         assert_eq!(judge(&f, &e).pass, Some(false), "case {k}");
     }
-    // A platform stall that silenced the simulator may add a dropout and its fault.
+    // A platform stall that silenced the ECU may add a dropout and its fault; one that
+    // silenced only the driver's stream may not.
     let (mut f, e) = car_facts();
     f.gaps.unscheduled.push((15.0, 80.0));
     f.gaps.unscheduled_over = 1;
     let c = f.car.as_mut().unwrap();
     c.dropouts += 1;
     c.temporary_faults += 1;
+    assert_eq!(judge(&f, &e).pass, Some(false));
+    let (mut f, e) = car_facts();
+    f.ecu_gaps.unscheduled.push((15.0, 80.0));
+    f.ecu_gaps.unscheduled_over = 1;
+    let c = f.car.as_mut().unwrap();
+    c.dropouts += 1;
+    c.temporary_faults += 1;
     let i = judge(&f, &e);
     assert_eq!(i.pass, Some(true), "{}", i.figure);
-    assert!(i.figure.contains("1 platform stalls"), "{}", i.figure);
+    assert!(i.figure.contains("80 ms at 15.00 s"), "{}", i.figure);
 }

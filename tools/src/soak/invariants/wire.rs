@@ -46,10 +46,10 @@ pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
 
 /// The car EPS received every request the ECU sent, counted the injected checksum and
 /// counter errors exactly, and faulted once per ECU-stream fault (a platform stall that
-/// silenced the simulator beyond the EPS's dropout time may add a dropout each), never
+/// silenced the ECU beyond the EPS's dropout time may add a dropout each), never
 /// permanently.
 pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> Invariant {
-    let stalls = f.gaps.unscheduled_count();
+    let stalls = f.ecu_gaps.unscheduled_count();
     let within = |got: u64, want: u64| (want..=want + stalls).contains(&got);
     let ok = c.requests_on_wire > 0
         && c.request_frames == c.requests_on_wire
@@ -81,7 +81,11 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
             e.temporary_faults,
             c.permanent_faults,
             if stalls > 0 {
-                format!(" ({stalls} platform stalls may add a dropout each)")
+                format!(
+                    " (the ECU silent beyond the dropout time {stalls} times unscheduled: a \
+                     dropout each allowed{})",
+                    stall_list(&f.ecu_gaps)
+                )
             } else {
                 String::new()
             },

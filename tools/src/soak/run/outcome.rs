@@ -152,6 +152,7 @@ fn whole_run_facts(
         },
         sim_tx_errors: e.sim.tx_errors,
         gaps: StreamGaps::classify(&m.long_gaps, plan.env.link_timeout, e.t0, &p.injected),
+        ecu_gaps: StreamGaps::classify_ecu(&m.ecu_long_gaps, m.ecu_dropout(), e.t0, &p.injected),
         link_rx_errors: e.link.rx_errors,
         events: p.judged.clone(),
         rss: p.rss.clone(),
@@ -329,10 +330,12 @@ fn completeness(plan: &Plan, p: &Progress, elapsed: Duration, invs: &mut Vec<Inv
 }
 
 /// Disturbances this platform caused on its own (not scheduled): the simulator silent for
-/// longer than the link timeout, the EPAS loop stalled for many periods. Printed when there
-/// were any.
-fn platform_stalls(e: &Ended, j: &Judged) -> Value {
+/// longer than the link timeout (with a car profile: its ECU longer than the EPS's dropout
+/// time), the EPAS loop stalled for many periods. Printed when there were any.
+fn platform_stalls(e: &Ended, p: &Progress, j: &Judged) -> Value {
     let m = &j.monitor;
+    let ecu_gaps = StreamGaps::classify_ecu(&m.ecu_long_gaps, m.ecu_dropout(), e.t0, &p.injected)
+        .unscheduled_count();
     let scheduled_lost = j.expected.diag[0];
     let eplant = e.epas_counters.snapshot();
     let epas_wakeup_max = e.epas_report.wakeup_percentiles().max;
@@ -352,7 +355,8 @@ fn platform_stalls(e: &Ended, j: &Judged) -> Value {
         "simulator_skipped_periods": e.sim.skipped,
         "epas_max_lag_steps": eplant.max_lag_steps,
         "epas_max_wakeup_ms": epas_wakeup_max as f64 / 1e6,
-        "disturbed": unscheduled_gaps > 0 || eplant.max_lag_steps >= 20,
+        "ecu_request_gaps_unscheduled": ecu_gaps,
+        "disturbed": unscheduled_gaps > 0 || ecu_gaps > 0 || eplant.max_lag_steps >= 20,
     })
 }
 
@@ -364,7 +368,7 @@ pub(super) fn write_soak_json(
     p: &Progress,
     j: &Judged,
 ) -> Result<std::path::PathBuf> {
-    let stalls = platform_stalls(e, j);
+    let stalls = platform_stalls(e, p, j);
     let m = &j.monitor;
     let doc = json!({
         "verdict": verdict_word(j.pass, p.interrupted),
@@ -383,7 +387,7 @@ pub(super) fn write_soak_json(
             "rx_errors": e.sim.rx_errors,
         },
         "monitor": {"outputs": m.out, "wire": m.wire, "first_bad": m.first_bad},
-        "car": car_section(e),
+        "car": car_section(e, m),
         "expected": j.expected,
         "faults": p.judged,
         "invariants": j.invariants,
@@ -400,26 +404,16 @@ pub(super) fn write_soak_json(
     Ok(path)
 }
 
-/// With a car profile: the EPS's counters (the link) and what its ECU sent and read.
-fn car_section(e: &Ended) -> Value {
-    let Some(car) = e.link.car else {
+/// With a car profile: the EPS's counters (the link's, as judged), its state at the end and
+/// last fault, and what its ECU sent and read.
+fn car_section(e: &Ended, m: &Monitor) -> Value {
+    let (Some(car), Some(facts)) = (e.link.car, car_facts(e, m)) else {
         return Value::Null;
     };
-    let s = car.stats;
     json!({
-        "profile": car.profile,
-        "eps": {
-            "request_frames": s.request_frames,
-            "checksum_errors": s.checksum_errors,
-            "counter_errors": s.counter_errors,
-            "dlc_errors": s.dlc_errors,
-            "dropouts": s.dropouts,
-            "temporary_faults": s.temporary_faults,
-            "permanent_faults": s.permanent_faults,
-            "tx_frames": s.tx_frames,
-            "state_at_end": format!("{:?}", car.state),
-            "last_fault": car.last_fault.map(|c| format!("{c:?}")),
-        },
+        "eps": facts,
+        "eps_state_at_end": format!("{:?}", car.state),
+        "eps_last_fault": car.last_fault.map(|c| format!("{c:?}")),
         "ecu": e.sim.ecu.map(|u| u.json()),
     })
 }

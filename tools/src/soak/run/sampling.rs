@@ -215,7 +215,7 @@ impl Sampler<'_, '_> {
         let w = ev.windows(t);
         // Copied out at once: the simulator's thread (SCHED_FIFO) records every frame into
         // the monitor, so this thread must not hold it while it writes files and judges.
-        let (swa, status, diag_before, diag_after, long_gaps, eps) = {
+        let (swa, status, diag_before, diag_after, long_gaps, eps, ecu_gaps, dropout) = {
             let m = self.monitor()?;
             (
                 m.swa_between(self.ns(w.ref_start), self.ns(slide_to)),
@@ -226,6 +226,8 @@ impl Sampler<'_, '_> {
                 m.car
                     .is_some()
                     .then(|| m.eps_between(self.ns(w.ref_start), self.ns(slide_to))),
+                m.ecu_long_gaps.clone(),
+                m.ecu_dropout(),
             )
         };
         let data = EventData {
@@ -243,8 +245,14 @@ impl Sampler<'_, '_> {
         }
         let (tol, env) = (&plan.opts.tolerance, &plan.env);
         let mut r = invariants::judge_event(&data, t, tol, env, p.run_mode.unwrap_or(0));
+        let span = (w.ref_start.as_secs_f64(), slide_to.as_secs_f64());
         r.disturbed_by = StreamGaps::classify(&long_gaps, env.link_timeout, self.t0, &p.injected)
-            .within((w.ref_start.as_secs_f64(), slide_to.as_secs_f64()));
+            .within(span)
+            .or_else(|| {
+                StreamGaps::classify_ecu(&ecu_gaps, dropout, self.t0, &p.injected)
+                    .within(span)
+                    .map(|d| format!("the car ECU's requests: {d}"))
+            });
         Ok(r)
     }
 
