@@ -661,8 +661,8 @@ fn profile_log(path: &str, name: &str) -> Vec<(&'static str, Result<String, Stri
     let mut step: Option<(u64, f64)> = None;
     let (mut to_torque, mut to_angle) = (None, None);
     let mut active_frames = 0u64;
-    // The ECU's session: up to its last request (after it the EPS faults on the dropout, as
-    // it should).
+    // The ECU's session: up to its last request (the inactive one it ends with; after it the
+    // EPS's frames go on, ready).
     let end = recs
         .iter()
         .filter(|r| !r.frame.extended && r.frame.id == p.request.id)

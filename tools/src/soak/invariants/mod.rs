@@ -87,6 +87,9 @@ pub struct CarFacts {
     pub permanent_faults: u64,
     /// Requests the ECU sent inactive while the EPS reported a fault.
     pub requests_withheld: u64,
+    /// Why the EPS last faulted (`Motion`, `Checksum`, `Counter`, `Dlc`, `Dropout`,
+    /// `DriverTorque`), if it did.
+    pub last_fault: Option<String>,
 }
 
 /// Everything the whole-run invariants are judged on.

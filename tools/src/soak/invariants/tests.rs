@@ -741,6 +741,18 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     assert!(!evaluate(&plain, &e)
         .iter()
         .any(|i| i.name == CAR_EPS_INVARIANT));
+    // An unexplained fault is named by its cause.
+    let (mut f, e) = car_facts();
+    let c = f.car.as_mut().unwrap();
+    c.temporary_faults = 26;
+    c.last_fault = Some("Motion".into());
+    let i = judge(&f, &e);
+    assert_eq!(i.pass, Some(false));
+    assert!(
+        i.figure.contains("last faulted on the steering motion"),
+        "{}",
+        i.figure
+    );
     let broken: [fn(&mut CarFacts); 6] = [
         |c| c.temporary_faults += 1,
         |c| c.permanent_faults = 1,

@@ -66,7 +66,7 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
             "{}: the EPS received {} of the ECU's {} torque requests; EPS/expected: checksum \
              errors {}/{}, counter errors {}/{}, dlc errors {}/0, dropouts {}/{}, temporary \
              faults {}/{}, permanent faults {}/0{}; the ECU withheld {} requests while the EPS \
-             reported a fault",
+             reported a fault{}",
             c.profile,
             c.request_frames,
             c.requests_on_wire,
@@ -89,9 +89,27 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
             } else {
                 String::new()
             },
-            c.requests_withheld
+            c.requests_withheld,
+            match (&c.last_fault, ok) {
+                (Some(cause), false) => format!("; the EPS last faulted on {}", cause_words(cause)),
+                _ => String::new(),
+            }
         ),
     )
+}
+
+/// What a car EPS fault cause means, for the invariant's figure.
+fn cause_words(cause: &str) -> String {
+    let why = match cause {
+        "Motion" => "the steering motion (its rate or angle limit under an active request)",
+        "Checksum" => "a request's checksum",
+        "Counter" => "a request's counter",
+        "Dlc" => "a request's length",
+        "Dropout" => "the requests stopping (dropout)",
+        "DriverTorque" => "the driver's torque held against the request",
+        other => other,
+    };
+    why.to_string()
 }
 
 /// The emulator injected what the schedule asked, and the wire showed it.

@@ -191,6 +191,7 @@ fn car_facts(e: &Ended, m: &Monitor) -> Option<invariants::CarFacts> {
         temporary_faults: s.temporary_faults,
         permanent_faults: s.permanent_faults,
         requests_withheld: e.sim.ecu.map_or(0, |u| u.requests_withheld),
+        last_fault: car.last_fault.map(|c| format!("{c:?}")),
     })
 }
 
@@ -413,7 +414,6 @@ fn car_section(e: &Ended, m: &Monitor) -> Value {
     json!({
         "eps": facts,
         "eps_state_at_end": format!("{:?}", car.state),
-        "eps_last_fault": car.last_fault.map(|c| format!("{c:?}")),
         "ecu": e.sim.ecu.map(|u| u.json()),
     })
 }
