@@ -11,7 +11,9 @@
 //!   and no further calls). One whose initialisation fails is refused naming the call and
 //!   freed without fmi2Terminate. In worker processes (`fmu:`) its segfault and its hang are
 //!   stale steps and a fresh worker takes over; `steerplant run` with one that crashes after
-//!   20 steps reports the restarts and the latched fault (summary, --json, verdict, report).
+//!   20 steps reports the restarts and the latched fault (summary, --json, verdict, report);
+//!   `steerplant soak` with one whose force jumps beyond the chassis' physical bound fails,
+//!   naming the model fault.
 //! - Refusals name what is wrong: missing variable, Model Exchange only, no x86-64 Linux
 //!   binary, wrong causality, unreadable archive.
 
@@ -360,6 +362,7 @@ fn a_pythonfmu_chassis_fills_the_slot() {
 
     isolated_workers_contain_crashes_and_hangs(&path, &libpython);
     a_run_reports_restarts_and_the_latched_fault(dir.path(), &libpython);
+    a_soak_with_a_diverging_chassis_fails_naming_the_model_fault(dir.path(), &libpython);
 
     // An FMU whose initialisation fails is refused naming the call, and is freed without
     // fmi2Terminate (FMI 2.0 allows it only once initialised).
@@ -442,6 +445,84 @@ fn isolated_workers_contain_crashes_and_hangs(path: &Path, libpython: &Path) {
     std::thread::sleep(Duration::from_millis(200));
     assert_eq!(c.step(&input(20.0), DT2), Err(StepFault::Failed));
     assert_eq!(c.restarts(), 2);
+}
+
+/// `steerplant soak --chassis fmu:` with a chassis FMU whose tie-rod force jumps to 1e7 N
+/// (finite, beyond the chassis' physical bound) at its 301st step, 3 s in: the model-fault
+/// watchdog latches, and the soak's verdict is FAIL naming the step and the value (a soak of
+/// a diverged model is never a PASS).
+fn a_soak_with_a_diverging_chassis_fails_naming_the_model_fault(dir: &Path, libpython: &Path) {
+    use rt_core::runtime::verdict::CHASSIS_MODEL_FAULT_RULE;
+    let spring = std::fs::read_to_string(RACK_SPRING).unwrap();
+    let script = dir.join("diverging_spring.py");
+    std::fs::write(
+        &script,
+        spring
+            .replace("class RackSpring", "class DivergingSpring")
+            .replace(
+                "    def do_step(self, current_time, step_size):\n",
+                "    def do_step(self, current_time, step_size):\n\
+             \x20       self.steps = getattr(self, \"steps\", 0) + 1\n\
+             \x20       if self.steps > 300:\n\
+             \x20           self.tie_rod_force = 1e7\n\
+             \x20           return True\n",
+            ),
+    )
+    .unwrap();
+    let o = Command::new("python3")
+        .args(["-m", "pythonfmu", "build", "-f"])
+        .arg(&script)
+        .arg("-d")
+        .arg(dir)
+        .output()
+        .expect("running pythonfmu");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.join("diverging-soak");
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))
+        .env("LD_PRELOAD", libpython)
+        .args([
+            "soak",
+            "--duration",
+            "14s",
+            "--faults",
+            "none",
+            "--baseline",
+            "0",
+        ])
+        // A Python worker's steps are slow: the compute budget is not what is judged here.
+        .args(["--set", "runtime.chassis_compute_budget_us=5000"])
+        .arg("--chassis")
+        .arg(format!("fmu:{}", dir.join("DivergingSpring.fmu").display()))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stdout}{stderr}");
+    assert!(!stdout.contains("PASS after"), "{stdout}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
+    assert_eq!(j["verdict"], "FAIL");
+    let rule = j["invariants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|i| i["name"] == CHASSIS_MODEL_FAULT_RULE)
+        .unwrap_or_else(|| panic!("no `{CHASSIS_MODEL_FAULT_RULE}` in {}", j["invariants"]));
+    assert_eq!(rule["pass"], false, "{rule}");
+    let figure = rule["figure"].as_str().unwrap();
+    // The 301st step of the worker (later, had the supervisor replaced it).
+    let step: u64 = figure
+        .split("model fault at step ")
+        .nth(1)
+        .and_then(|r| r.split(':').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no step in {figure}"));
+    assert!(step >= 301, "{figure}");
+    assert!(figure.contains("tie_rod_force_n = 10000000.0"), "{figure}");
+    assert!(stderr.contains(CHASSIS_MODEL_FAULT_RULE), "{stderr}");
 }
 
 /// `steerplant run --chassis fmu:` with a chassis FMU that segfaults after its 20th step (each
