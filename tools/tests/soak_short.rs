@@ -217,7 +217,9 @@ fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
         let (mut out, mut j) = run_soak_with(&dir, &args);
         if worth_another_run(&j) || j["platform_stalls"]["disturbed"] == true {
             println!(
-                "{profile}: first soak disturbed by the platform ({:?}), running it again",
+                "{profile}: first soak disturbed by the platform (stalls {}; failed: {:?}), \
+                 running it again",
+                j["platform_stalls"],
                 failed_invariants(&j)
             );
             (out, j) = run_soak_with(&dir, &args);
@@ -226,11 +228,11 @@ fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
         assert_eq!(faults.len(), 4, "{profile}");
         for f in faults {
             let ecu = f["kind"].as_str().unwrap().starts_with("ecu");
-            assert_eq!(f["detected"], true, "{profile}: {f}");
             if !f["disturbed_by"].is_null() {
                 eprintln!("{profile}: {} not judged: {}", f["spec"], f["disturbed_by"]);
                 continue;
             }
+            assert_eq!(f["detected"], true, "{profile}: {f}");
             assert_eq!(f["counts_ok"], true, "{profile}: {f}");
             assert_eq!(f["recovered"], true, "{profile}: {f}");
             assert_eq!(f["eps_engaged"], true, "{profile}: {f}");
@@ -255,11 +257,11 @@ fn soak_with_a_car_profile_judges_the_faults_of_its_ecu_stream() {
         let car = &j["car"];
         assert_eq!(car["eps"]["profile"], profile);
         assert_eq!(car["eps"]["permanent_faults"], 0, "{profile}: {car}");
-        // The ECU disengaged at its end: not a dropout.
-        assert_eq!(car["eps_state_at_end"], "Ready", "{profile}: {car}");
         // A stall that silenced the ECU beyond the EPS's dropout time may add a fault (the
         // invariant above allows it); the exact figures only hold without one.
         if j["platform_stalls"]["ecu_request_gaps_unscheduled"] == 0 {
+            // The ECU disengaged at its end: not a dropout.
+            assert_eq!(car["eps_state_at_end"], "Ready", "{profile}: {car}");
             assert_eq!(car["eps"]["temporary_faults"], 3, "{profile}: {car}");
             assert_eq!(car["eps"]["dropouts"], 1, "{profile}: {car}");
             // Each fault's 1 s hold withdraws about 100 requests at 100 Hz.

@@ -229,6 +229,9 @@ impl Link {
             }
         }
         let allocations = alloc_base.map_or(0, |b| alloc::thread_allocations() - b);
+        // The frames already waiting at the stop (a peer's last ones, such as a car ECU's
+        // closing inactive request) are read and counted; nothing answers them.
+        self.receive_frames();
         self.update_live();
         self.idle_outputs += self.gap_rounds;
         let mut sync = self.p.sync_report.clone();

@@ -393,6 +393,9 @@ pub struct CarEpsStats {
     pub temporary_faults: u64,
     /// Transitions into the permanent fault.
     pub permanent_faults: u64,
+    /// Transitions into a fault (temporary or permanent) per cause, indexed by
+    /// [`FaultCause::index`].
+    pub faults_by_cause: [u64; FaultCause::ALL.len()],
     /// Frames produced.
     pub tx_frames: u64,
 }
@@ -449,6 +452,37 @@ pub enum FaultCause {
     Dropout,
     /// The driver held a large torque against the request.
     DriverTorque,
+}
+
+impl FaultCause {
+    /// Every cause, in [`FaultCause::index`] order.
+    pub const ALL: [FaultCause; 6] = [
+        FaultCause::Motion,
+        FaultCause::Checksum,
+        FaultCause::Counter,
+        FaultCause::Dlc,
+        FaultCause::Dropout,
+        FaultCause::DriverTorque,
+    ];
+
+    /// Its place in [`FaultCause::ALL`] (and in [`CarEpsStats::faults_by_cause`]).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// What it means, in words.
+    pub fn words(self) -> &'static str {
+        match self {
+            FaultCause::Motion => {
+                "the steering motion (its rate or angle limit under an active request)"
+            }
+            FaultCause::Checksum => "a request's checksum",
+            FaultCause::Counter => "a request's counter",
+            FaultCause::Dlc => "a request's length",
+            FaultCause::Dropout => "the requests stopping (dropout)",
+            FaultCause::DriverTorque => "the driver's torque held against the request",
+        }
+    }
 }
 
 /// The plant values a car EPS reports, sampled after each EPAS tick.
@@ -577,10 +611,12 @@ impl CarEps {
         }
         if permanent {
             self.stats.permanent_faults += 1;
+            self.stats.faults_by_cause[cause.index()] += 1;
             self.state = EpsState::PermanentFault;
         } else {
             if self.state != EpsState::TemporaryFault {
                 self.stats.temporary_faults += 1;
+                self.stats.faults_by_cause[cause.index()] += 1;
             }
             self.state = EpsState::TemporaryFault;
         }

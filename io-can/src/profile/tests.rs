@@ -328,9 +328,13 @@ fn a_corrupted_request_checksum_is_rejected_by_each_profiles_eps_and_counted() {
             p.name
         );
         assert_eq!(s.last_fault, Some(FaultCause::Checksum));
-        // The next good frame follows a lost counter value: one counter error too.
+        // The next good frame follows a lost counter value: one counter error too, no second
+        // fault (the EPS is already faulted).
         run(&mut eps, &mut ecu, 101, 10, still, |_| (0.0, false));
         assert_eq!(eps.summary().stats.counter_errors, 1, "{}", p.name);
+        let mut by_cause = [0; FaultCause::ALL.len()];
+        by_cause[FaultCause::Checksum.index()] = 1;
+        assert_eq!(eps.summary().stats.faults_by_cause, by_cause, "{}", p.name);
         assert!(eps.summary().text().contains("checksum errors 1"));
     }
 }

@@ -107,7 +107,7 @@ Fault SPEC: comma-separated KIND[ARG]@TIME, TIME from the start of the soak.
   load[<D>]      a busy thread pinned to the EPAS core for D (default 2s)
   rackload[<D>]  runtime.chassis = \"can\": the simulator's RACK_LOAD stopped for D (default 500ms)
   ecucut[<D>]    can.profile: the car ECU's torque requests stopped for D (default 200ms, >= 100ms)
-  ecucrc[xN]     can.profile: N torque requests with a broken checksum (default 3)
+  ecucrc[xN]     can.profile: N torque requests with a broken checksum (default 3, at most 15)
   ecucounter[xK] can.profile: one jump of the torque request's counter (default 3, 1..=15)
 Durations: 100ms, 1.5s, 2m, 1h, 1m30s. Example:
   --faults cut100ms@10s,cut1s@20s,crc@30s,counterx5@34s,dlc@38s,unknownx50@42s,range@46s,chassis@50s,load3s@56s
@@ -155,6 +155,14 @@ fn amplitude(config: &PlantConfig, args: &SoakArgs) -> Result<f64> {
         bail!("--amplitude {a}: must be 0 to 25 Nm (the DBC's driver-torque range)");
     }
     Ok(a)
+}
+
+/// The vehicle speed, km/h: `--speed`, 0 to 250.
+fn speed(args: &SoakArgs) -> Result<f64> {
+    if !(0.0..=250.0).contains(&args.speed) {
+        bail!("--speed {}: must be 0 to 250 km/h", args.speed);
+    }
+    Ok(args.speed)
 }
 
 /// The ECU's lane-keeping request: `--lane-keep` (only with a car profile), else 1 Nm.
@@ -226,7 +234,7 @@ pub fn options(config: &PlantConfig, args: &SoakArgs) -> Result<SoakOptions> {
         baseline,
         rss_tolerance_kib: args.rss_tolerance_kib,
         amplitude_nm: amplitude(config, args)?,
-        speed_kmh: args.speed,
+        speed_kmh: speed(args)?,
         ecu: car_profile(config),
         lane_keep_nm: lane_keep(config, args)?,
         command: std::env::args().collect::<Vec<_>>().join(" "),
@@ -354,6 +362,8 @@ mod tests {
         assert!(e.contains("needs a car profile"), "{e}");
         let e = err(&config, &["soak", "--amplitude", "NaN"]);
         assert!(e.contains("0 to 25 Nm"), "{e}");
+        let e = err(&config, &["soak", "--speed", "NaN"]);
+        assert!(e.contains("0 to 250 km/h"), "{e}");
         let mut typo = config.clone();
         typo.can.profile = "toyota".into();
         let e = err(&typo, &["soak"]);

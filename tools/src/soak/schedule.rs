@@ -16,7 +16,7 @@
 //! | `load[<D>]` | duration (default 2s) | a busy thread pinned to the EPAS core for D |
 //! | `rackload[<D>]` | pause (default 500ms) | `runtime.chassis = "can"`: the simulator's RACK_LOAD stream stopped for D (stale after `can.rack_load_timeout_ms`) |
 //! | `ecucut[<D>]` | duration (default 200ms, at least 100ms) | `can.profile`: the car ECU's torque requests stopped for D (the EPS's dropout fault) |
-//! | `ecucrc[xN]` | frames (default 3) | `can.profile`: N torque requests with a broken checksum (the EPS's checksum fault) |
+//! | `ecucrc[xN]` | frames (default 3, at most 15) | `can.profile`: N torque requests with a broken checksum (the EPS's checksum fault) |
 //! | `ecucounter[xK]` | values skipped (default 3, 1..=15) | `can.profile`: one jump of the torque request's counter (the EPS's counter fault) |
 //!
 //! With `runtime.chassis = "can"` there is no chassis loop to stop: the default schedule has
@@ -432,7 +432,11 @@ fn parse_kind(s: &str) -> Result<FaultKind, String> {
             "`{s}`: at least {} ms (twice the EPS's 50 ms dropout time, so that it faults)",
             MIN_ECU_CUT.as_millis()
         )),
-
+        // After the burst the first good frame's counter must jump (a multiple of 16 frames
+        // would not, to Hyundai's 4-bit counter), within the EPS's 1 s fault hold.
+        FaultKind::EcuChecksum(n) if n > 15 => Err(format!(
+            "`{s}`: at most 15 frames (the counter after them must jump: Hyundai's has 4 bits)"
+        )),
         _ => Ok(k),
     }
 }
@@ -686,15 +690,16 @@ mod tests {
         let w = s.events[0].windows(&Timing::default());
         assert_eq!((w.end, w.detect_end), (ms(11_700), ms(10_700)));
         assert_eq!(
-            FaultSchedule::parse("ecucrcx20@10s,ecucounterx15@30s")
+            FaultSchedule::parse("ecucrcx15@10s,ecucounterx15@30s")
                 .unwrap()
                 .events[0]
                 .kind,
-            FaultKind::EcuChecksum(20)
+            FaultKind::EcuChecksum(15)
         );
         for bad in [
             "ecucut50ms@10s",
             "ecucrcx0@10s",
+            "ecucrcx16@10s",
             "ecucounterx16@10s",
             "ecucrc3@10s",
         ] {

@@ -6,6 +6,7 @@ use super::PLANT_CHASSIS_STALE;
 use crate::soak::monitor::{DiagSample, DIAG_BITS};
 use crate::soak::schedule::{FaultKind, FaultSchedule};
 use io_can::fault as can_fault;
+use io_can::profile::FaultCause;
 use io_can::BridgeStats;
 use serde::Serialize;
 use std::time::Duration;
@@ -61,6 +62,8 @@ pub struct CarExpected {
     pub counter_errors: u64,
     pub dropouts: u64,
     pub temporary_faults: u64,
+    /// Faults per cause ([`FaultCause::index`]).
+    pub faults_by_cause: [u64; FaultCause::ALL.len()],
 }
 
 /// What a schedule must make the bridge count.
@@ -116,10 +119,17 @@ pub fn expected_delta(kind: &FaultKind, env: &LinkEnv) -> [u64; 7] {
 /// fault; a checksum burst also one counter error (the dropped frames consumed counter
 /// values), a cut none (the ECU was silent, its counter did not advance).
 pub fn car_delta(kind: &FaultKind) -> CarExpected {
-    let fault = CarExpected {
+    let cause = match kind {
+        FaultKind::EcuCut(_) => FaultCause::Dropout,
+        FaultKind::EcuChecksum(_) => FaultCause::Checksum,
+        FaultKind::EcuCounter(_) => FaultCause::Counter,
+        _ => return CarExpected::default(),
+    };
+    let mut fault = CarExpected {
         temporary_faults: 1,
         ..CarExpected::default()
     };
+    fault.faults_by_cause[cause.index()] = 1;
     match *kind {
         FaultKind::EcuCut(_) => CarExpected {
             dropouts: 1,
@@ -161,6 +171,9 @@ pub fn expected(s: &FaultSchedule, env: &LinkEnv) -> Expected {
         e.car.counter_errors += c.counter_errors;
         e.car.dropouts += c.dropouts;
         e.car.temporary_faults += c.temporary_faults;
+        for (a, b) in e.car.faults_by_cause.iter_mut().zip(c.faults_by_cause) {
+            *a += b;
+        }
         let i = &mut e.injected;
         match ev.kind {
             FaultKind::Cut(_) => i.cuts += 1,

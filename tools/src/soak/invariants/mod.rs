@@ -87,9 +87,10 @@ pub struct CarFacts {
     pub permanent_faults: u64,
     /// Requests the ECU sent inactive while the EPS reported a fault.
     pub requests_withheld: u64,
-    /// Why the EPS last faulted (`Motion`, `Checksum`, `Counter`, `Dlc`, `Dropout`,
-    /// `DriverTorque`), if it did.
-    pub last_fault: Option<String>,
+    /// The EPS's faults per cause (`io_can::profile::FaultCause::index`).
+    pub faults_by_cause: [u64; 6],
+    /// EPS frames the link sent.
+    pub tx_frames: u64,
 }
 
 /// Everything the whole-run invariants are judged on.

@@ -7,7 +7,7 @@ use super::*;
 use crate::soak::monitor::{DiagSample, EpsSample, OutputCheck, StatusSample, WireCounts};
 use crate::soak::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
 use io_can::fault as can_fault;
-use io_can::profile::EpsState;
+use io_can::profile::{EpsState, FaultCause};
 use io_can::BridgeStats;
 use std::time::Duration;
 
@@ -706,6 +706,8 @@ fn car_facts() -> (RunFacts, Expected) {
             counter_errors: 2,
             dropouts: 1,
             temporary_faults: 3,
+            // Motion, Checksum, Counter, Dlc, Dropout, DriverTorque
+            faults_by_cause: [0, 1, 1, 0, 1, 0],
         }
     );
     let (mut f, plain) = good_facts();
@@ -721,6 +723,7 @@ fn car_facts() -> (RunFacts, Expected) {
         counter_errors: 2,
         dropouts: 1,
         temporary_faults: 3,
+        faults_by_cause: [0, 1, 1, 0, 1, 0],
         ..CarFacts::default()
     });
     (f, e)
@@ -745,14 +748,19 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     let (mut f, e) = car_facts();
     let c = f.car.as_mut().unwrap();
     c.temporary_faults = 26;
-    c.last_fault = Some("Motion".into());
+    c.faults_by_cause[FaultCause::Motion.index()] = 23;
     let i = judge(&f, &e);
     assert_eq!(i.pass, Some(false));
     assert!(
-        i.figure.contains("last faulted on the steering motion"),
+        i.figure
+            .contains("does not explain: 23 on the steering motion"),
         "{}",
         i.figure
     );
+    // A fault of the right count but the wrong cause is caught too.
+    let (mut f, e) = car_facts();
+    f.car.as_mut().unwrap().faults_by_cause = [1, 1, 1, 0, 0, 0];
+    assert_eq!(judge(&f, &e).pass, Some(false));
     let broken: [fn(&mut CarFacts); 6] = [
         |c| c.temporary_faults += 1,
         |c| c.permanent_faults = 1,
@@ -774,6 +782,7 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     let c = f.car.as_mut().unwrap();
     c.dropouts += 1;
     c.temporary_faults += 1;
+    c.faults_by_cause[FaultCause::Dropout.index()] += 1;
     assert_eq!(judge(&f, &e).pass, Some(false));
     let (mut f, e) = car_facts();
     f.ecu_gaps.unscheduled.push((15.0, 80.0));
@@ -781,6 +790,7 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     let c = f.car.as_mut().unwrap();
     c.dropouts += 1;
     c.temporary_faults += 1;
+    c.faults_by_cause[FaultCause::Dropout.index()] += 1;
     let i = judge(&f, &e);
     assert_eq!(i.pass, Some(true), "{}", i.figure);
     assert!(i.figure.contains("80 ms at 15.00 s"), "{}", i.figure);

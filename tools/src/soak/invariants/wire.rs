@@ -4,6 +4,7 @@
 use super::CAR_EPS_INVARIANT;
 use super::{inv, CarExpected, CarFacts, Expected, Invariant, RunFacts, StreamGaps};
 use crate::soak::monitor::DIAG_NAMES;
+use io_can::profile::FaultCause;
 
 /// Every output frame decoded, none bad, none clamped or NaN in the bridge.
 pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
@@ -51,7 +52,24 @@ pub(super) fn no_bad_output(f: &RunFacts) -> Invariant {
 pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> Invariant {
     let stalls = f.ecu_gaps.unscheduled_count();
     let within = |got: u64, want: u64| (want..=want + stalls).contains(&got);
+    // Faults of causes the schedule does not explain (a stall's dropout allowed).
+    let unexplained: Vec<String> = FaultCause::ALL
+        .iter()
+        .filter_map(|cause| {
+            let (got, want) = (
+                c.faults_by_cause[cause.index()],
+                e.faults_by_cause[cause.index()],
+            );
+            let allowed = if *cause == FaultCause::Dropout {
+                want + stalls
+            } else {
+                want
+            };
+            (got > allowed).then(|| format!("{} on {}", got - want, cause.words()))
+        })
+        .collect();
     let ok = c.requests_on_wire > 0
+        && unexplained.is_empty()
         && c.request_frames == c.requests_on_wire
         && c.checksum_errors == e.checksum_errors
         && c.counter_errors == e.counter_errors
@@ -90,26 +108,16 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
                 String::new()
             },
             c.requests_withheld,
-            match (&c.last_fault, ok) {
-                (Some(cause), false) => format!("; the EPS last faulted on {}", cause_words(cause)),
-                _ => String::new(),
+            if unexplained.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; faults the schedule does not explain: {}",
+                    unexplained.join(", ")
+                )
             }
         ),
     )
-}
-
-/// What a car EPS fault cause means, for the invariant's figure.
-fn cause_words(cause: &str) -> String {
-    let why = match cause {
-        "Motion" => "the steering motion (its rate or angle limit under an active request)",
-        "Checksum" => "a request's checksum",
-        "Counter" => "a request's counter",
-        "Dlc" => "a request's length",
-        "Dropout" => "the requests stopping (dropout)",
-        "DriverTorque" => "the driver's torque held against the request",
-        other => other,
-    };
-    why.to_string()
 }
 
 /// The emulator injected what the schedule asked, and the wire showed it.

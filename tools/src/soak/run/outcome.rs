@@ -191,7 +191,8 @@ fn car_facts(e: &Ended, m: &Monitor) -> Option<invariants::CarFacts> {
         temporary_faults: s.temporary_faults,
         permanent_faults: s.permanent_faults,
         requests_withheld: e.sim.ecu.map_or(0, |u| u.requests_withheld),
-        last_fault: car.last_fault.map(|c| format!("{c:?}")),
+        faults_by_cause: s.faults_by_cause,
+        tx_frames: s.tx_frames,
     })
 }
 
