@@ -70,31 +70,38 @@ fn spawn_plant(
         .unwrap()
 }
 
-fn run_profile(profile: &str, duration_s: f64) -> serde_json::Value {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = test_support::ScratchDir::new(&format!("car-{profile}"));
-    let (plant, ecu) = (free_port(), free_port());
-    let mut child = spawn_plant(profile, plant, ecu, duration_s + 8.0, &dir);
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opendbc/car_ecu.py");
-    let report = dir.path().join("report.json");
-    // the script waits (bounded) for the plant's first frame
-    let out = Command::new("python3")
-        .arg(&script)
-        .arg(format!("127.0.0.1:{plant}"))
-        .arg(format!("127.0.0.1:{ecu}"))
-        .arg(profile)
-        .arg(&report)
-        .arg(format!("{duration_s}"))
-        .output()
-        .unwrap();
+/// Runs the plant's peer `peer` (named `what` in a failure) to its end, then stops the plant
+/// `child`; the peer must succeed (both stderrs shown when it does not).
+fn beside_plant(mut child: std::process::Child, peer: &mut Command, what: &str) {
+    let out = peer.output().unwrap();
     let _ = child.kill();
     let plant_out = child.wait_with_output().unwrap();
     assert!(
         out.status.success(),
-        "{}: {}\nplant: {}",
-        script.display(),
+        "{what}: {}\nplant: {}",
         String::from_utf8_lossy(&out.stderr),
         String::from_utf8_lossy(&plant_out.stderr)
+    );
+}
+
+fn run_profile(profile: &str, duration_s: f64) -> serde_json::Value {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_support::ScratchDir::new(&format!("car-{profile}"));
+    let (plant, ecu) = (free_port(), free_port());
+    let child = spawn_plant(profile, plant, ecu, duration_s + 8.0, &dir);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opendbc/car_ecu.py");
+    let report = dir.path().join("report.json");
+    // the script waits (bounded) for the plant's first frame
+    beside_plant(
+        child,
+        Command::new("python3")
+            .arg(&script)
+            .arg(format!("127.0.0.1:{plant}"))
+            .arg(format!("127.0.0.1:{ecu}"))
+            .arg(profile)
+            .arg(&report)
+            .arg(format!("{duration_s}")),
+        &script.display().to_string(),
     );
     let text = std::fs::read_to_string(&report).unwrap();
     let mut r: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -259,25 +266,19 @@ fn drive_plays_each_cars_ecu_and_the_plant_follows() {
     for profile in ["toyota_tss2", "hyundai_classic"] {
         let dir = test_support::ScratchDir::new(&format!("ecu-{profile}"));
         let (plant, ecu) = (free_port(), free_port());
-        let mut child = spawn_plant(profile, plant, ecu, SECONDS + 6.0, &dir);
+        let child = spawn_plant(profile, plant, ecu, SECONDS + 6.0, &dir);
         let json = dir.path().join("drive.json");
         // The drive starts at once; the plant answers from its start (the request's first
         // second is zero, the scenario's lead-in).
-        let out = Command::new(env!("CARGO_BIN_EXE_steerplant"))
-            .args(["drive", "--status", "0", "--scenario", "lane_keep", "--can"])
-            .arg(format!("udp:127.0.0.1:{ecu},127.0.0.1:{plant}"))
-            .args(["--ecu", profile, "--duration", &format!("{SECONDS}")])
-            .arg("--json")
-            .arg(&json)
-            .output()
-            .unwrap();
-        let _ = child.kill();
-        let plant_out = child.wait_with_output().unwrap();
-        assert!(
-            out.status.success(),
-            "drive: {}\nplant: {}",
-            String::from_utf8_lossy(&out.stderr),
-            String::from_utf8_lossy(&plant_out.stderr)
+        beside_plant(
+            child,
+            Command::new(env!("CARGO_BIN_EXE_steerplant"))
+                .args(["drive", "--status", "0", "--scenario", "lane_keep", "--can"])
+                .arg(format!("udp:127.0.0.1:{ecu},127.0.0.1:{plant}"))
+                .args(["--ecu", profile, "--duration", &format!("{SECONDS}")])
+                .arg("--json")
+                .arg(&json),
+            "drive",
         );
         let d: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();

@@ -270,17 +270,7 @@ fn a_pythonfmu_chassis_fills_the_slot() {
         return;
     }
     let dir = ScratchDir::new("slot-pythonfmu");
-    let o = Command::new("python3")
-        .args(["-m", "pythonfmu", "build", "-f", RACK_SPRING, "-d"])
-        .arg(dir.path())
-        .output()
-        .expect("running pythonfmu");
-    assert!(
-        o.status.success(),
-        "pythonfmu build failed: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    pythonfmu_build(Path::new(RACK_SPRING), dir.path());
     let path = dir.path().join("RackSpring.fmu");
     // PythonFMU's binary embeds the interpreter without linking libpython: a host that is not
     // Python itself must have it loaded (globally) first.
@@ -369,14 +359,7 @@ fn a_pythonfmu_chassis_fills_the_slot() {
     let marker = dir.path().join("terminate-called");
     let script = dir.path().join("fails_init.py");
     std::fs::write(&script, fails_init_script(&marker)).unwrap();
-    let o = Command::new("python3")
-        .args(["-m", "pythonfmu", "build", "-f"])
-        .arg(&script)
-        .arg("-d")
-        .arg(dir.path())
-        .output()
-        .expect("running pythonfmu");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    pythonfmu_build(&script, dir.path());
     let e = refusal(&dir.path().join("FailsInit.fmu"));
     assert!(
         e.contains("fmi2ExitInitializationMode returned status"),
@@ -447,36 +430,54 @@ fn isolated_workers_contain_crashes_and_hangs(path: &Path, libpython: &Path) {
     assert_eq!(c.restarts(), 2);
 }
 
+/// Builds the PythonFMU `script` into `dir` (PyPI pythonfmu).
+fn pythonfmu_build(script: &Path, dir: &Path) {
+    let o = Command::new("python3")
+        .args(["-m", "pythonfmu", "build", "-f"])
+        .arg(script)
+        .arg("-d")
+        .arg(dir)
+        .output()
+        .expect("running pythonfmu");
+    assert!(
+        o.status.success(),
+        "pythonfmu build failed: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// The rack spring as the FMU `class` whose doStep first runs `step_prefix` (Python lines
+/// indented for the method body), built into `dir`; its path.
+fn rack_spring_variant(dir: &Path, class: &str, step_prefix: &str) -> PathBuf {
+    const DO_STEP: &str = "    def do_step(self, current_time, step_size):\n";
+    let spring = std::fs::read_to_string(RACK_SPRING).unwrap();
+    let script = dir.join(format!("{class}.py"));
+    std::fs::write(
+        &script,
+        spring
+            .replace("class RackSpring", &format!("class {class}"))
+            .replace(DO_STEP, &format!("{DO_STEP}{step_prefix}")),
+    )
+    .unwrap();
+    pythonfmu_build(&script, dir);
+    dir.join(format!("{class}.fmu"))
+}
+
 /// `steerplant soak --chassis fmu:` with a chassis FMU whose tie-rod force jumps to 1e7 N
 /// (finite, beyond the chassis' physical bound) at its 301st step, 3 s in: the model-fault
 /// watchdog latches, and the soak's verdict is FAIL naming the step and the value (a soak of
 /// a diverged model is never a PASS).
 fn a_soak_with_a_diverging_chassis_fails_naming_the_model_fault(dir: &Path, libpython: &Path) {
     use rt_core::runtime::verdict::CHASSIS_MODEL_FAULT_RULE;
-    let spring = std::fs::read_to_string(RACK_SPRING).unwrap();
-    let script = dir.join("diverging_spring.py");
-    std::fs::write(
-        &script,
-        spring
-            .replace("class RackSpring", "class DivergingSpring")
-            .replace(
-                "    def do_step(self, current_time, step_size):\n",
-                "    def do_step(self, current_time, step_size):\n\
-             \x20       self.steps = getattr(self, \"steps\", 0) + 1\n\
-             \x20       if self.steps > 300:\n\
-             \x20           self.tie_rod_force = 1e7\n\
-             \x20           return True\n",
-            ),
-    )
-    .unwrap();
-    let o = Command::new("python3")
-        .args(["-m", "pythonfmu", "build", "-f"])
-        .arg(&script)
-        .arg("-d")
-        .arg(dir)
-        .output()
-        .expect("running pythonfmu");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let fmu = rack_spring_variant(
+        dir,
+        "DivergingSpring",
+        "        self.steps = getattr(self, \"steps\", 0) + 1\n\
+         \x20       if self.steps > 300:\n\
+         \x20           self.tie_rod_force = 1e7\n\
+         \x20           return True\n",
+    );
     let out = dir.join("diverging-soak");
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))
@@ -493,7 +494,7 @@ fn a_soak_with_a_diverging_chassis_fails_naming_the_model_fault(dir: &Path, libp
         // A Python worker's steps are slow: the compute budget is not what is judged here.
         .args(["--set", "runtime.chassis_compute_budget_us=5000"])
         .arg("--chassis")
-        .arg(format!("fmu:{}", dir.join("DivergingSpring.fmu").display()))
+        .arg(format!("fmu:{}", fmu.display()))
         .arg("--out")
         .arg(&out)
         .output()
@@ -531,30 +532,13 @@ fn a_soak_with_a_diverging_chassis_fails_naming_the_model_fault(dir: &Path, libp
 /// (FAIL, one line naming the latch) and `steerplant report` of its directory.
 fn a_run_reports_restarts_and_the_latched_fault(dir: &Path, libpython: &Path) {
     use rt_core::runtime::verdict::CHASSIS_SUPERVISION_RULE;
-    let spring = std::fs::read_to_string(RACK_SPRING).unwrap();
-    let script = dir.join("crashing_spring.py");
-    std::fs::write(
-        &script,
-        spring
-            .replace("class RackSpring", "class CrashingSpring")
-            .replace(
-                "    def do_step(self, current_time, step_size):\n",
-                "    def do_step(self, current_time, step_size):\n\
-             \x20       self.steps = getattr(self, \"steps\", 0) + 1\n\
-             \x20       if self.steps > 20:\n\
-             \x20           os.kill(os.getpid(), signal.SIGSEGV)\n",
-            ),
-    )
-    .unwrap();
-    let o = Command::new("python3")
-        .args(["-m", "pythonfmu", "build", "-f"])
-        .arg(&script)
-        .arg("-d")
-        .arg(dir)
-        .output()
-        .expect("running pythonfmu");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let fmu = dir.join("CrashingSpring.fmu");
+    let fmu = rack_spring_variant(
+        dir,
+        "CrashingSpring",
+        "        self.steps = getattr(self, \"steps\", 0) + 1\n\
+         \x20       if self.steps > 20:\n\
+         \x20           os.kill(os.getpid(), signal.SIGSEGV)\n",
+    );
     let (out, json) = (dir.join("crash-run"), dir.join("crash-run.json"));
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let o = Command::new(env!("CARGO_BIN_EXE_steerplant"))

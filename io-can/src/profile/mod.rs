@@ -378,6 +378,7 @@ pub enum RequestReject {
 
 /// Counters of a running [`CarEps`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct CarEpsStats {
     /// Request frames seen.
     pub request_frames: u64,

@@ -336,9 +336,7 @@ impl FaultHandle {
     /// Stops sending DRIVER_TORQUE for `d` from now (the plant should raise link-lost after
     /// its timeout and fade the torque to zero).
     pub fn cut_torque(&self, d: Duration) {
-        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
-        self.0.cut_until_ns.store(until, Ordering::Relaxed);
-        self.0.cuts.fetch_add(1, Ordering::Relaxed);
+        Self::open_window(&self.0.cut_until_ns, &self.0.cuts, d);
     }
     /// Ends a cut now.
     pub fn resume_torque(&self) {
@@ -346,7 +344,7 @@ impl FaultHandle {
     }
     /// True while the torque stream is cut.
     pub fn torque_cut(&self) -> bool {
-        self.0.cut_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+        Self::window_open(&self.0.cut_until_ns)
     }
     /// The next `n` DRIVER_TORQUE frames go out with a broken CRC (the plant drops them).
     pub fn corrupt_crc(&self, n: u32) {
@@ -375,13 +373,11 @@ impl FaultHandle {
     /// Stops sending RACK_LOAD for `d` from now (vehicle-model mode; the model keeps
     /// stepping). Longer than the plant's rack-load timeout: a stale chassis.
     pub fn pause_rack_load(&self, d: Duration) {
-        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
-        self.0.rl_pause_until_ns.store(until, Ordering::Relaxed);
-        self.0.rl_pauses.fetch_add(1, Ordering::Relaxed);
+        Self::open_window(&self.0.rl_pause_until_ns, &self.0.rl_pauses, d);
     }
     /// True while the rack-load stream is paused.
     pub fn rack_load_paused(&self) -> bool {
-        self.0.rl_pause_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+        Self::window_open(&self.0.rl_pause_until_ns)
     }
     /// The next `n` RACK_LOAD frames go out with a broken CRC (the plant drops them).
     pub fn corrupt_rack_load_crc(&self, n: u32) {
@@ -401,13 +397,11 @@ impl FaultHandle {
     /// the ECU is silent, its frames are not lost). Longer than the EPS's dropout time: a
     /// temporary steering fault.
     pub fn cut_ecu(&self, d: Duration) {
-        let until = monotonic_ns().saturating_add(d.as_nanos() as u64);
-        self.0.ecu_cut_until_ns.store(until, Ordering::Relaxed);
-        self.0.ecu_cuts.fetch_add(1, Ordering::Relaxed);
+        Self::open_window(&self.0.ecu_cut_until_ns, &self.0.ecu_cuts, d);
     }
     /// True while the car ECU's requests are cut.
     pub fn ecu_cut(&self) -> bool {
-        self.0.ecu_cut_until_ns.load(Ordering::Relaxed) > monotonic_ns()
+        Self::window_open(&self.0.ecu_cut_until_ns)
     }
     /// The next `n` car-profile torque requests go out with a broken checksum (the EPS drops
     /// them, and faults if it was engaged).
@@ -436,6 +430,18 @@ impl FaultHandle {
             ecu_counter_jumps: s.injected_ecu_skip.load(Ordering::Relaxed),
             ecu_cuts: s.ecu_cuts.load(Ordering::Relaxed),
         }
+    }
+
+    /// A stream stopped for `d` from now (`until`: its end, monotonic ns), counted in `count`.
+    fn open_window(until: &AtomicU64, count: &AtomicU64, d: Duration) {
+        let end = monotonic_ns().saturating_add(d.as_nanos() as u64);
+        until.store(end, Ordering::Relaxed);
+        count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// True until the window's end.
+    fn window_open(until: &AtomicU64) -> bool {
+        until.load(Ordering::Relaxed) > monotonic_ns()
     }
 
     fn take(a: &AtomicU32) -> bool {

@@ -19,6 +19,7 @@ pub use events::{judge_event, reference_pairs, EventData, EventResult, StreamGap
 pub use expected::{bridge_since, expected, CarExpected, Expected, InjectedCounts, LinkEnv};
 
 use super::monitor::{OutputCheck, WireCounts};
+use io_can::profile::CarEpsStats;
 use io_can::BridgeStats;
 use serde::Serialize;
 
@@ -77,20 +78,11 @@ pub struct CarFacts {
     pub profile: String,
     /// Torque requests the ECU sent, as the wire showed them.
     pub requests_on_wire: u64,
-    /// Torque requests the EPS received (bad ones included).
-    pub request_frames: u64,
-    pub checksum_errors: u64,
-    pub counter_errors: u64,
-    pub dlc_errors: u64,
-    pub dropouts: u64,
-    pub temporary_faults: u64,
-    pub permanent_faults: u64,
     /// Requests the ECU sent inactive while the EPS reported a fault.
     pub requests_withheld: u64,
-    /// The EPS's faults per cause (`io_can::profile::FaultCause::index`).
-    pub faults_by_cause: [u64; 6],
-    /// EPS frames the link sent.
-    pub tx_frames: u64,
+    /// The EPS's counters (requests received, errors, faults per cause).
+    #[serde(flatten)]
+    pub eps: CarEpsStats,
 }
 
 /// Everything the whole-run invariants are judged on.

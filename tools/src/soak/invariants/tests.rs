@@ -7,7 +7,7 @@ use super::*;
 use crate::soak::monitor::{DiagSample, EpsSample, OutputCheck, StatusSample, WireCounts};
 use crate::soak::schedule::{FaultEvent, FaultKind, FaultSchedule, Timing};
 use io_can::fault as can_fault;
-use io_can::profile::{EpsState, FaultCause};
+use io_can::profile::{CarEpsStats, EpsState, FaultCause};
 use io_can::BridgeStats;
 use std::time::Duration;
 
@@ -718,12 +718,15 @@ fn car_facts() -> (RunFacts, Expected) {
     f.car = Some(CarFacts {
         profile: "toyota_tss2".into(),
         requests_on_wire: 4000,
-        request_frames: 4000,
-        checksum_errors: 3,
-        counter_errors: 2,
-        dropouts: 1,
-        temporary_faults: 3,
-        faults_by_cause: [0, 1, 1, 0, 1, 0],
+        eps: CarEpsStats {
+            request_frames: 4000,
+            checksum_errors: 3,
+            counter_errors: 2,
+            dropouts: 1,
+            temporary_faults: 3,
+            faults_by_cause: [0, 1, 1, 0, 1, 0],
+            ..CarEpsStats::default()
+        },
         ..CarFacts::default()
     });
     (f, e)
@@ -747,8 +750,8 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     // An unexplained fault is named by its cause.
     let (mut f, e) = car_facts();
     let c = f.car.as_mut().unwrap();
-    c.temporary_faults = 26;
-    c.faults_by_cause[FaultCause::Motion.index()] = 23;
+    c.eps.temporary_faults = 26;
+    c.eps.faults_by_cause[FaultCause::Motion.index()] = 23;
     let i = judge(&f, &e);
     assert_eq!(i.pass, Some(false));
     assert!(
@@ -759,15 +762,15 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     );
     // A fault of the right count but the wrong cause is caught too.
     let (mut f, e) = car_facts();
-    f.car.as_mut().unwrap().faults_by_cause = [1, 1, 1, 0, 0, 0];
+    f.car.as_mut().unwrap().eps.faults_by_cause = [1, 1, 1, 0, 0, 0];
     assert_eq!(judge(&f, &e).pass, Some(false));
     let broken: [fn(&mut CarFacts); 6] = [
-        |c| c.temporary_faults += 1,
-        |c| c.permanent_faults = 1,
-        |c| c.request_frames -= 1,
-        |c| c.checksum_errors += 1,
-        |c| c.counter_errors -= 1,
-        |c| c.dlc_errors = 1,
+        |c| c.eps.temporary_faults += 1,
+        |c| c.eps.permanent_faults = 1,
+        |c| c.eps.request_frames -= 1,
+        |c| c.eps.checksum_errors += 1,
+        |c| c.eps.counter_errors -= 1,
+        |c| c.eps.dlc_errors = 1,
     ];
     for (k, b) in broken.iter().enumerate() {
         let (mut f, e) = car_facts();
@@ -776,21 +779,20 @@ fn soak_car_eps_invariant_fails_on_an_unexplained_fault_or_a_lost_request() {
     }
     // A platform stall that silenced the ECU may add a dropout and its fault; one that
     // silenced only the driver's stream may not.
-    let (mut f, e) = car_facts();
-    f.gaps.unscheduled.push((15.0, 80.0));
-    f.gaps.unscheduled_over = 1;
-    let c = f.car.as_mut().unwrap();
-    c.dropouts += 1;
-    c.temporary_faults += 1;
-    c.faults_by_cause[FaultCause::Dropout.index()] += 1;
+    let with_a_stall_and_a_dropout = |on_ecu: bool| {
+        let (mut f, e) = car_facts();
+        let gaps = if on_ecu { &mut f.ecu_gaps } else { &mut f.gaps };
+        gaps.unscheduled.push((15.0, 80.0));
+        gaps.unscheduled_over = 1;
+        let c = f.car.as_mut().unwrap();
+        c.eps.dropouts += 1;
+        c.eps.temporary_faults += 1;
+        c.eps.faults_by_cause[FaultCause::Dropout.index()] += 1;
+        (f, e)
+    };
+    let (f, e) = with_a_stall_and_a_dropout(false);
     assert_eq!(judge(&f, &e).pass, Some(false));
-    let (mut f, e) = car_facts();
-    f.ecu_gaps.unscheduled.push((15.0, 80.0));
-    f.ecu_gaps.unscheduled_over = 1;
-    let c = f.car.as_mut().unwrap();
-    c.dropouts += 1;
-    c.temporary_faults += 1;
-    c.faults_by_cause[FaultCause::Dropout.index()] += 1;
+    let (f, e) = with_a_stall_and_a_dropout(true);
     let i = judge(&f, &e);
     assert_eq!(i.pass, Some(true), "{}", i.figure);
     assert!(i.figure.contains("80 ms at 15.00 s"), "{}", i.figure);

@@ -57,7 +57,7 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
         .iter()
         .filter_map(|cause| {
             let (got, want) = (
-                c.faults_by_cause[cause.index()],
+                c.eps.faults_by_cause[cause.index()],
                 e.faults_by_cause[cause.index()],
             );
             let allowed = if *cause == FaultCause::Dropout {
@@ -70,13 +70,13 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
         .collect();
     let ok = c.requests_on_wire > 0
         && unexplained.is_empty()
-        && c.request_frames == c.requests_on_wire
-        && c.checksum_errors == e.checksum_errors
-        && c.counter_errors == e.counter_errors
-        && c.dlc_errors == 0
-        && within(c.dropouts, e.dropouts)
-        && within(c.temporary_faults, e.temporary_faults)
-        && c.permanent_faults == 0;
+        && c.eps.request_frames == c.requests_on_wire
+        && c.eps.checksum_errors == e.checksum_errors
+        && c.eps.counter_errors == e.counter_errors
+        && c.eps.dlc_errors == 0
+        && within(c.eps.dropouts, e.dropouts)
+        && within(c.eps.temporary_faults, e.temporary_faults)
+        && c.eps.permanent_faults == 0;
     inv(
         CAR_EPS_INVARIANT,
         ok,
@@ -86,18 +86,18 @@ pub(super) fn car_eps_counted(f: &RunFacts, c: &CarFacts, e: &CarExpected) -> In
              faults {}/{}, permanent faults {}/0{}; the ECU withheld {} requests while the EPS \
              reported a fault{}",
             c.profile,
-            c.request_frames,
+            c.eps.request_frames,
             c.requests_on_wire,
-            c.checksum_errors,
+            c.eps.checksum_errors,
             e.checksum_errors,
-            c.counter_errors,
+            c.eps.counter_errors,
             e.counter_errors,
-            c.dlc_errors,
-            c.dropouts,
+            c.eps.dlc_errors,
+            c.eps.dropouts,
             e.dropouts,
-            c.temporary_faults,
+            c.eps.temporary_faults,
             e.temporary_faults,
-            c.permanent_faults,
+            c.eps.permanent_faults,
             if stalls > 0 {
                 format!(
                     " (the ECU silent beyond the dropout time {stalls} times unscheduled: a \

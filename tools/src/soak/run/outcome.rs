@@ -179,20 +179,11 @@ fn whole_run_facts(
 /// The car EPS's counters from the link and its ECU's from the simulator (`can.profile`).
 fn car_facts(e: &Ended, m: &Monitor) -> Option<invariants::CarFacts> {
     let car = e.link.car?;
-    let s = car.stats;
     Some(invariants::CarFacts {
         profile: car.profile.to_string(),
         requests_on_wire: m.wire.ecu_requests,
-        request_frames: s.request_frames,
-        checksum_errors: s.checksum_errors,
-        counter_errors: s.counter_errors,
-        dlc_errors: s.dlc_errors,
-        dropouts: s.dropouts,
-        temporary_faults: s.temporary_faults,
-        permanent_faults: s.permanent_faults,
         requests_withheld: e.sim.ecu.map_or(0, |u| u.requests_withheld),
-        faults_by_cause: s.faults_by_cause,
-        tx_frames: s.tx_frames,
+        eps: car.stats,
     })
 }
 
